@@ -1,0 +1,40 @@
+"""qcar_jax: differentiable solver and parameter fitter for a nonlinear quarter car.
+
+Physics runs in float64: enable it at program start with
+``jax.config.update("jax_enable_x64", True)`` (the ``qcar`` CLI and the tests do;
+the library never changes global JAX settings). Conventions: MODEL.md.
+"""
+
+from ._dynamics import accelerations as accelerations
+from ._dynamics import mechanical_energy as mechanical_energy
+from ._dynamics import tire_force as tire_force
+from ._dynamics import vector_field as vector_field
+from ._errors import QcarInputError as QcarInputError
+from ._io import read_table as read_table
+from ._normal_form import EIGENVECTOR_SCALING as EIGENVECTOR_SCALING
+from ._normal_form import NormalForm as NormalForm
+from ._normal_form import normal_form as normal_form
+from ._params import PARAM_NAMES as PARAM_NAMES
+from ._params import PRESETS as PRESETS
+from ._params import QuarterCar as QuarterCar
+from ._params import validate as validate
+from ._response import Harmonics as Harmonics
+from ._roads import ISO8608 as ISO8608
+from ._roads import Bump as Bump
+from ._roads import Chirp as Chirp
+from ._roads import Harmonic as Harmonic
+from ._roads import Road as Road
+from ._roads import Sampled as Sampled
+from ._roads import iso8608_gd0 as iso8608_gd0
+from ._roads import parse_road as parse_road
+from ._simulate import SIMULATE_COLUMNS as SIMULATE_COLUMNS
+from ._simulate import Simulation as Simulation
+from ._simulate import equilibrium_state as equilibrium_state
+from ._simulate import simulate as simulate
+
+# --- closed form (asymptotic, multiple scales) -----------------------------
+# --- exact periodic steady state and sweeps --------------------------------
+# --- tuning -----------------------------------------------------------------
+# --- fitting ----------------------------------------------------------------
+
+__version__ = "0.1.0"

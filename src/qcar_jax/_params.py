@@ -1,0 +1,238 @@
+"""Vehicle parameters (`QuarterCar`), presets and derived static quantities.
+
+Conventions (see MODEL.md): SI units, up positive, positions measured from the
+configuration in which both springs are unstretched; x1 = tire elongation
+(negative = compression), x2 = absolute sprung-mass position. Tire force on the
+wheel: -(k1 x1 + mu1 x1^2).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ._errors import QcarInputError, check
+
+PARAM_NAMES = ("m1", "m2", "k1", "k2", "c2", "mu1", "g")
+DEFAULT_G = 9.81
+
+
+def _arr(x):
+    # strong (non-weak) default float dtype: Python floats and arrays share one cache entry
+    return jnp.asarray(x, dtype=float)
+
+
+class QuarterCar(eqx.Module):
+    """Nonlinear quarter car: a PyTree whose seven fields are JAX arrays.
+
+    Fields (SI): ``m1`` unsprung mass [kg], ``m2`` sprung mass [kg], ``k1`` linear
+    tire stiffness [N/m], ``k2`` suspension stiffness [N/m], ``c2`` suspension
+    damping [N s/m], ``mu1`` quadratic tire coefficient [N/m^2] (tire force
+    ``-(k1 x1 + mu1 x1^2)``; mu1 > 0 softens the tire in compression), ``g``
+    gravity [m/s^2].
+
+    Every field is converted to an array, so new values never recompile a jitted
+    function, and ``jax.grad``/``jax.vmap`` act on the fields directly. A batch
+    of vehicles is a QuarterCar whose fields have a leading axis.
+    """
+
+    m1: jnp.ndarray = eqx.field(converter=_arr)
+    m2: jnp.ndarray = eqx.field(converter=_arr)
+    k1: jnp.ndarray = eqx.field(converter=_arr)
+    k2: jnp.ndarray = eqx.field(converter=_arr)
+    c2: jnp.ndarray = eqx.field(converter=_arr)
+    mu1: jnp.ndarray = eqx.field(converter=_arr)
+    g: jnp.ndarray = eqx.field(converter=_arr, default=DEFAULT_G)
+
+    # -- construction -----------------------------------------------------
+    @classmethod
+    def preset(cls, name: str) -> QuarterCar:
+        """One of `PRESETS` by name (``passenger``, ``truck``, ``nonlinear-tire``)."""
+        if name not in PRESETS:
+            raise QcarInputError(
+                f"unknown preset {name!r}; known presets: {', '.join(sorted(PRESETS))}"
+            )
+        return cls(**PRESETS[name]["values"])
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, float], *, base: QuarterCar | None = None) -> QuarterCar:
+        """Build from a mapping with keys among `PARAM_NAMES` (unknown keys are an error).
+
+        Missing keys are taken from ``base`` if given; otherwise m1..mu1 are
+        required and g defaults to 9.81.
+        """
+        unknown = sorted(set(d) - set(PARAM_NAMES))
+        if unknown:
+            raise QcarInputError(
+                f"unknown parameter key(s) {', '.join(map(repr, unknown))}; "
+                f"allowed: {', '.join(PARAM_NAMES)}"
+            )
+        vals = {} if base is None else base.to_dict()
+        for k, v in d.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise QcarInputError(f"parameter {k} = {v!r} is not a number")
+            vals[k] = float(v)
+        missing = [k for k in PARAM_NAMES[:-1] if k not in vals]
+        if missing:
+            raise QcarInputError(f"missing parameter key(s): {', '.join(missing)}")
+        return cls(**vals)
+
+    @classmethod
+    def from_json(cls, path: str | Path, *, base: QuarterCar | None = None) -> QuarterCar:
+        """Load from a JSON object with keys ``m1 m2 k1 k2 c2 mu1`` (optional ``g``)."""
+        try:
+            text = Path(path).read_text()
+        except OSError as e:
+            raise QcarInputError(f"cannot read parameter file {str(path)!r}: {e.strerror}") from e
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise QcarInputError(
+                f"parameter file {str(path)!r} is not valid JSON: {e.msg} "
+                f"(line {e.lineno}, column {e.colno})"
+            ) from e
+        if not isinstance(d, dict):
+            raise QcarInputError(f"parameter file {str(path)!r} must hold a JSON object")
+        return cls.from_dict(d, base=base)
+
+    def to_dict(self) -> dict[str, float]:
+        """The seven parameters as Python floats (unbatched vehicles only)."""
+        return {k: float(np.asarray(getattr(self, k))) for k in PARAM_NAMES}
+
+    def replace(self, **kw) -> QuarterCar:
+        """A copy with some fields replaced."""
+        d = {k: getattr(self, k) for k in PARAM_NAMES}
+        d.update(kw)
+        return QuarterCar(**d)
+
+    # -- derived quantities (pure functions of the fields) ----------------
+    @property
+    def weight(self):
+        """Total static load W = (m1 + m2) g [N]."""
+        return (self.m1 + self.m2) * self.g
+
+    def equilibrium_discriminant(self):
+        """k1^2 - 4 mu1 W [N^2/m^2]; a static equilibrium exists iff it is >= 0."""
+        return self.k1**2 - 4.0 * self.mu1 * self.weight
+
+    def kappa(self):
+        """Tangent tire stiffness at the static equilibrium, sqrt(k1^2 - 4 mu1 W) [N/m]."""
+        disc = self.equilibrium_discriminant()
+        disc = check(disc, disc < 0, "no static equilibrium: k1^2 < 4 mu1 (m1+m2) g")
+        return jnp.sqrt(disc)
+
+    def static_equilibrium(self):
+        """Exact static equilibrium ``(x1s, x2s, kappa)``.
+
+        x1s = -2W / (k1 + kappa) is the static tire elongation [m] (negative:
+        compressed), x2s = x1s - m2 g / k2 the sprung-mass position [m], kappa
+        the tangent tire stiffness [N/m]. Cancellation-free for any mu1.
+        """
+        kap = self.kappa()
+        x1s = -2.0 * self.weight / (self.k1 + kap)
+        x2s = x1s - self.m2 * self.g / self.k2
+        return x1s, x2s, kap
+
+    def escape(self):
+        """The cubic tire potential's saddle and well depth ``(saddle_x1, well_depth)``.
+
+        saddle_x1 = x1s - kappa/mu1 [m] (tire elongation at which the tire force
+        stops growing with compression, mu1 > 0, or with tension, mu1 < 0);
+        well_depth = kappa^3 / (6 mu1^2) [J]. Both are infinite for mu1 = 0.
+        """
+        x1s, _, kap = self.static_equilibrium()
+        safe_mu = jnp.where(self.mu1 == 0, 1.0, self.mu1)
+        saddle = jnp.where(self.mu1 == 0, -jnp.inf, x1s - kap / safe_mu)
+        depth = jnp.where(self.mu1 == 0, jnp.inf, kap**3 / (6.0 * safe_mu**2))
+        return saddle, depth
+
+    def linear_frequencies(self, about: str = "equilibrium"):
+        """Undamped linear natural frequencies (omega1, omega2) [rad/s], ascending.
+
+        ``about="equilibrium"`` uses the tangent tire stiffness kappa (the true
+        small-oscillation frequencies); ``about="origin"`` uses k1 (the paper's
+        expansion about x = 0).
+        """
+        from ._normal_form import stiffness_matrices, modal_eigen
+
+        M, _, K = stiffness_matrices(self, about)
+        lam, _ = modal_eigen(M, K)
+        return jnp.sqrt(lam[0]), jnp.sqrt(lam[1])
+
+
+def validate(car: QuarterCar) -> QuarterCar:
+    """Check concrete (host) parameter values; raise `QcarInputError` naming the bad one.
+
+    Masses, stiffnesses and g must be positive, c2 non-negative, all finite,
+    and a static equilibrium must exist (k1^2 >= 4 mu1 (m1+m2) g).
+    """
+    d = {}
+    for k in PARAM_NAMES:
+        a = np.asarray(getattr(car, k), dtype=float)
+        if not np.all(np.isfinite(a)):
+            raise QcarInputError(f"parameter {k} = {a.tolist()} is not finite")
+        d[k] = a
+    for k in ("m1", "m2", "k1", "k2", "g"):
+        if np.any(d[k] <= 0):
+            raise QcarInputError(f"parameter {k} = {_fmt(d[k])} must be positive")
+    if np.any(d["c2"] < 0):
+        raise QcarInputError(f"parameter c2 = {_fmt(d['c2'])} must be non-negative")
+    W = (d["m1"] + d["m2"]) * d["g"]
+    bad = d["k1"] ** 2 < 4 * d["mu1"] * W
+    if np.any(bad):
+        lim = d["k1"] ** 2 / (4 * W)
+        raise QcarInputError(
+            f"no static equilibrium: k1^2 < 4 mu1 (m1+m2) g for mu1 = {_fmt(d['mu1'])}; "
+            f"the tire cannot carry the weight. mu1 must be <= k1^2/(4 (m1+m2) g) = {_fmt(lim)}"
+        )
+    return car
+
+
+def _fmt(a) -> str:
+    a = np.asarray(a)
+    if a.ndim == 0:
+        return f"{float(a):.6g}"
+    return "[" + ", ".join(f"{float(v):.6g}" for v in a.ravel()[:5]) + (", ...]" if a.size > 5 else "]")
+
+
+PRESETS: dict[str, dict] = {
+    "passenger": {
+        "values": dict(m1=40.0, m2=300.0, k1=2.0e5, k2=2.0e4, c2=1500.0, mu1=1.0e6, g=DEFAULT_G),
+        "source": (
+            "qcar FORMATS.md reference car; m1, m2, k1, k2, c2 are the textbook "
+            "mid-size passenger-car quarter (e.g. Rajamani, Vehicle Dynamics and "
+            "Control, 2006, ch. 9 ranges); mu1 = 1e6 N/m^2 gives kappa/k1 = 0.82 (MODEL.md)"
+        ),
+    },
+    "truck": {
+        "values": dict(m1=500.0, m2=4500.0, k1=1.8e6, k2=4.0e5, c2=1.5e4, mu1=5.0e6, g=DEFAULT_G),
+        "source": (
+            "representative heavy-truck drive axle corner (one wheel station, twin tires "
+            "lumped), values in the ranges of Cebon, Handbook of Vehicle-Road Interaction, "
+            "1999; mu1 chosen for kappa/k1 = 0.83. Not a specific vehicle."
+        ),
+    },
+    "nonlinear-tire": {
+        "values": dict(m1=40.0, m2=300.0, k1=2.0e5, k2=2.0e4, c2=1500.0, mu1=2.5e6, g=DEFAULT_G),
+        "source": (
+            "the passenger car with a strongly softening tire (mu1 at 83 % of its "
+            "equilibrium limit k1^2/(4W)); kappa/k1 = 0.41. Constructed to show the "
+            "paper's expansion about x = 0 failing (wheel-hop frequency off by ~47 %)."
+        ),
+    },
+}
+
+
+def preset_table() -> list[dict]:
+    """Presets as a list of {name, values, source} (for `qcar presets`)."""
+    return [
+        {"name": n, "values": dict(p["values"]), "source": p["source"]}
+        for n, p in PRESETS.items()
+    ]
+
+

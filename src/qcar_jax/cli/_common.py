@@ -1,0 +1,154 @@
+"""Shared CLI machinery: error handling, vehicle options, float64 and the JAX cache."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import traceback
+from pathlib import Path
+
+from .._errors import QcarInputError
+
+
+class QcarArgumentParser(argparse.ArgumentParser):
+    """argparse with FORMATS.md error behaviour: one ``error:`` line, exit 2."""
+
+    def error(self, message):  # noqa: D401
+        sys.stderr.write(f"error: {message} (see {self.prog} --help)\n")
+        raise SystemExit(2)
+
+
+class QcarInternalError(RuntimeError):
+    """A failure that is not the user's input (exit status 1)."""
+
+
+def setup_jax() -> None:
+    """Enable float64 and JAX's persistent compilation cache for the CLI.
+
+    The cache lives in ``$QCAR_CACHE_DIR`` (default ``~/.cache/qcar_jax/jax``);
+    set ``QCAR_CACHE_DIR=off`` to disable it.
+    """
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    cache = os.environ.get("QCAR_CACHE_DIR", str(Path.home() / ".cache" / "qcar_jax" / "jax"))
+    if cache.lower() not in ("off", "none", "0", ""):
+        try:
+            Path(cache).mkdir(parents=True, exist_ok=True)
+            jax.config.update("jax_compilation_cache_dir", cache)
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+            jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+        except OSError:
+            pass
+
+
+def run_command(build_parser, argv) -> int:
+    """Parse ``argv``, run the chosen subcommand, map failures to exit codes.
+
+    QcarInputError (and argparse errors) -> ``error: ...``, exit 2;
+    KeyboardInterrupt -> exit 130; anything else -> ``internal error: ...``,
+    exit 1 (full traceback only with QCAR_DEBUG=1). No traceback otherwise.
+    """
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        setup_jax()
+        rc = args.func(args)
+        return 0 if rc is None else int(rc)
+    except SystemExit as e:
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+    except QcarInputError as e:
+        sys.stderr.write(f"error: {e}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted: no output written\n")
+        return 130
+    except BrokenPipeError:
+        return 1
+    except Exception as e:  # noqa: BLE001
+        if os.environ.get("QCAR_DEBUG"):
+            traceback.print_exc()
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        sys.stderr.write(f"internal error: {type(e).__name__}: {msg}\n")
+        return 1
+
+
+# ---------------------------------------------------------------------------
+# Vehicle options, common to every subcommand
+# ---------------------------------------------------------------------------
+
+def finite_float(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if x != x or x in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"{text!r} is not finite")
+    return x
+
+
+def add_vehicle_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group(
+        "vehicle",
+        "--preset or --params, then per-parameter overrides (SI units: kg, N/m, N s/m, "
+        "N/m^2, m/s^2)",
+    )
+    g.add_argument("--preset", default=None, help="preset name (default: passenger; see `qcar presets`)")
+    g.add_argument("--params", metavar="FILE.json", default=None,
+                   help="JSON object with keys m1 m2 k1 k2 c2 mu1 (optional g)")
+    for name, desc in (
+        ("m1", "unsprung mass [kg]"), ("m2", "sprung mass [kg]"),
+        ("k1", "linear tire stiffness [N/m]"), ("k2", "suspension stiffness [N/m]"),
+        ("c2", "suspension damping [N s/m]"),
+        ("mu1", "quadratic tire coefficient [N/m^2]; tire force -(k1 x1 + mu1 x1^2)"),
+        ("g", "gravity [m/s^2] (default 9.81)"),
+    ):
+        g.add_argument(f"--{name}", type=finite_float, default=None, help=desc)
+
+
+def add_output_args(p: argparse.ArgumentParser, default_out: str = "-") -> None:
+    p.add_argument("--out", default=default_out,
+                   help=f"output file, written atomically ('-' = stdout; default {default_out})")
+    p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
+
+
+def vehicle_from_args(args):
+    """The validated `QuarterCar` described by the vehicle options."""
+    from .._params import QuarterCar, validate
+
+    if args.preset is not None and args.params is not None:
+        raise QcarInputError("give either --preset or --params, not both")
+    if args.params is not None:
+        car = QuarterCar.from_json(args.params)
+    else:
+        car = QuarterCar.preset(args.preset or "passenger")
+    over = {k: getattr(args, k) for k in ("m1", "m2", "k1", "k2", "c2", "mu1", "g")
+            if getattr(args, k, None) is not None}
+    if over:
+        car = car.replace(**over)
+    return validate(car)
+
+
+def road_from_args(args, *, required: bool = True):
+    from .._roads import parse_road
+
+    spec = getattr(args, "road", None)
+    if spec is None:
+        if required:
+            raise QcarInputError("--road SPEC is required (e.g. harmonic:z0=0.01,omega=30)")
+        return None
+    return parse_road(spec)
+
+
+def check_output_path(path: str) -> None:
+    """Fail early (before any computation) if the output folder does not exist."""
+    if path in (None, "-"):
+        return
+    d = Path(path).parent
+    if str(d) and not d.is_dir():
+        raise QcarInputError(f"output folder {str(d)!r} for {path!r} does not exist")
+
+
+def warn(msg: str) -> None:
+    sys.stderr.write(f"warning: {msg}\n")
