@@ -141,9 +141,12 @@ class QuarterCar(eqx.Module):
     def escape(self):
         """The cubic tire potential's saddle and well depth ``(saddle_x1, well_depth)``.
 
-        saddle_x1 = x1s - kappa/mu1 [m] (tire elongation at which the tire force
-        stops growing with compression, mu1 > 0, or with tension, mu1 < 0);
-        well_depth = kappa^3 / (6 mu1^2) [J]. Both are infinite for mu1 = 0.
+        saddle_x1 = x1s - kappa/mu1 [m]: the other root of mu1 x^2 + k1 x + W = 0,
+        where the tire force has fallen back to the static load W after peaking
+        (compression side for mu1 > 0, tension side for mu1 < 0); beyond it the
+        tire cannot push the wheel back. well_depth = kappa^3 / (6 mu1^2) [J],
+        the potential barrier of V(xi) = kappa xi^2/2 + mu1 xi^3/3. Infinite
+        (saddle at -inf) for mu1 = 0.
         """
         x1s, _, kap = self.static_equilibrium()
         safe_mu = jnp.where(self.mu1 == 0, 1.0, self.mu1)

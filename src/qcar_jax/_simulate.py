@@ -7,6 +7,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 
 from ._dynamics import accelerations, tire_force, vector_field
 from ._errors import QcarInputError, warn_if_float32
@@ -146,7 +147,8 @@ def _simulate(car, road, t0, t1, ts, y0, solver, rtol, atol, max_steps, adjoint,
             x1 = y[0] - r(t)[0]
             return jnp.where(c.mu1 == 0, 1.0, (x1 - saddle) * jnp.sign(c.mu1))
 
-        event = diffrax.Event(cond)
+        # locate the crossing itself (not just the step in which it happens)
+        event = diffrax.Event(cond, root_finder=optx.Newton(rtol=1e-10, atol=1e-12))
 
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
