@@ -121,9 +121,12 @@ class ISO8608(Road):
     """Random road of an ISO 8608 class at a vehicle ``speed`` [m/s], realised as a
     sum of sinusoids z(t) = sum_i a_i cos(2 pi n_i v t + phi_i).
 
-    Displacement PSD Gd(n) = Gd(n0) (n/n0)^-2 (one-sided, n in cycles/m, n0 = 0.1);
-    components at spatial frequencies n_i spaced evenly on [n_min, n_max] with
-    amplitudes a_i = sqrt(2 Gd(n_i) dn) and uniform random phases from ``seed``.
+    Displacement PSD Gd(n) = Gd(n0) (n/n0)^-2 (one-sided, n in cycles/m, n0 = 0.1).
+    The band [n_min, n_max] is cut into ``components`` log-spaced sub-bands; each
+    carries one sinusoid at its geometric centre n_i with the sub-band's exact
+    power, a_i^2 / 2 = integral of Gd over the sub-band, and a uniform random
+    phase from ``seed``. The realisation's variance therefore equals the band's
+    variance Gd(n0) n0^2 (1/n_min - 1/n_max) exactly.
     Build with `ISO8608.make`.
     """
 
@@ -151,9 +154,10 @@ class ISO8608(Road):
             raise QcarInputError(f"road speed = {speed!r} must be positive and finite")
         if not (0 < n_min < n_max):
             raise QcarInputError(f"need 0 < n_min < n_max, got {n_min}, {n_max}")
-        dn = (n_max - n_min) / components
-        n = n_min + dn * (np.arange(components) + 0.5)
-        amp = np.sqrt(2 * gd0 * (n / ISO8608_N0) ** -2 * dn)
+        edges = np.geomspace(n_min, n_max, components + 1)
+        n = np.sqrt(edges[:-1] * edges[1:])
+        power = gd0 * ISO8608_N0**2 * (1 / edges[:-1] - 1 / edges[1:])
+        amp = np.sqrt(2 * power)
         phase = np.random.default_rng(seed).uniform(0, 2 * np.pi, components)
         return cls(gd0=gd0, speed=speed, n=n, amplitude=amp, phase=phase)
 
