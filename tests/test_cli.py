@@ -29,7 +29,13 @@ def test_presets(capsys):
     assert code == 0
     table = {row["name"]: row for row in json.loads(out)}
     assert table["passenger"]["values"] == {
-        "m1": 40.0, "m2": 300.0, "k1": 2e5, "k2": 2e4, "c2": 1500.0, "mu1": 1e6, "g": 9.81
+        "m1": 40.0,
+        "m2": 300.0,
+        "k1": 2e5,
+        "k2": 2e4,
+        "c2": 1500.0,
+        "mu1": 1e6,
+        "g": 9.81,
     }
     assert "truck" in table and all(row["source"] for row in table.values())
 
@@ -39,8 +45,20 @@ def test_normal_form_json(capsys, tmp_path):
     code, _, err = run(capsys, "normal-form", "--out", str(out))
     assert code == 0, err
     d = json.loads(out.read_text())
-    for key in ("params", "about", "static", "omega", "A", "P", "P_inv", "eigenvector_scaling",
-                "modal_damping", "quadratic", "forcing", "escape"):
+    for key in (
+        "params",
+        "about",
+        "static",
+        "omega",
+        "A",
+        "P",
+        "P_inv",
+        "eigenvector_scaling",
+        "modal_damping",
+        "quadratic",
+        "forcing",
+        "escape",
+    ):
         assert key in d
     assert d["about"] == "equilibrium"
     assert d["omega"][0] == pytest.approx(7.700, abs=5e-4)
@@ -66,8 +84,18 @@ def test_params_file_and_overrides(capsys, tmp_path):
 
 def test_simulate_csv(capsys, tmp_path):
     out = tmp_path / "sim.csv"
-    code, _, err = run(capsys, "simulate", "--road", "harmonic:z0=0.01,omega=30", "--t1", "0.5",
-                       "--dt", "0.01", "--out", str(out))
+    code, _, err = run(
+        capsys,
+        "simulate",
+        "--road",
+        "harmonic:z0=0.01,omega=30",
+        "--t1",
+        "0.5",
+        "--dt",
+        "0.01",
+        "--out",
+        str(out),
+    )
     assert code == 0, err
     lines = out.read_text().splitlines()
     assert lines[0] == "t,z,x1,x2,v1,v2,a1,a2,tire_force,suspension_deflection"
@@ -84,8 +112,9 @@ def test_simulate_csv(capsys, tmp_path):
 
 def test_simulate_escape_warns_and_truncates(capsys, tmp_path):
     out = tmp_path / "esc.csv"
-    code, _, err = run(capsys, "simulate", "--road", "harmonic:z0=0.2,omega=67", "--t1", "1",
-                       "--out", str(out))
+    code, _, err = run(
+        capsys, "simulate", "--road", "harmonic:z0=0.2,omega=67", "--t1", "1", "--out", str(out)
+    )
     assert code == 0
     assert "escaped its potential well" in err
     data = np.loadtxt(out, delimiter=",", skiprows=1)
@@ -94,8 +123,18 @@ def test_simulate_escape_warns_and_truncates(capsys, tmp_path):
 
 def test_simulate_max_steps_error(capsys, tmp_path):
     out = tmp_path / "x.csv"
-    code, _, err = run(capsys, "simulate", "--road", "harmonic:z0=0.01,omega=30", "--t1", "5",
-                       "--max-steps", "20", "--out", str(out))
+    code, _, err = run(
+        capsys,
+        "simulate",
+        "--road",
+        "harmonic:z0=0.01,omega=30",
+        "--t1",
+        "5",
+        "--max-steps",
+        "20",
+        "--out",
+        str(out),
+    )
     assert_user_error(code, err, "--max-steps 20")
     assert not out.exists()
 
@@ -125,10 +164,12 @@ def test_bad_vehicle_input(capsys, tmp_path, extra, patterns):
 @pytest.mark.parametrize(
     "content, patterns",
     [
-        ('{"m1": 40, "m2": 300, "k1": 2e5, "k2": 2e4, "c2": 1500, "mu1": 1e6, "k3": 1}',
-         ["unknown parameter key", "'k3'"]),
+        (
+            '{"m1": 40, "m2": 300, "k1": 2e5, "k2": 2e4, "c2": 1500, "mu1": 1e6, "k3": 1}',
+            ["unknown parameter key", "'k3'"],
+        ),
         ('{"m1": 40, "m2": 300', ["not valid JSON"]),
-        ('[1, 2]', ["must hold a JSON object"]),
+        ("[1, 2]", ["must hold a JSON object"]),
         ('{"m1": 40, "m2": 300, "k1": 2e5, "k2": 2e4, "c2": 1500}', ["missing parameter", "mu1"]),
         ('{"m1": "x", "m2": 300, "k1": 2e5, "k2": 2e4, "c2": 1500, "mu1": 0}', ["m1 = 'x'"]),
     ],
@@ -166,8 +207,16 @@ def test_bad_road(capsys, tmp_path, road, patterns):
 def test_bad_options(capsys, tmp_path):
     code, _, err = run(capsys, "simulate", "--road", "harmonic:z0=0.01,omega=3", "--t1", "-1")
     assert_user_error(code, err, "--t1 -1", "positive")
-    code, _, err = run(capsys, "simulate", "--road", "harmonic:z0=0.01,omega=3", "--t1", "1",
-                       "--out", str(tmp_path / "no" / "such" / "dir.csv"))
+    code, _, err = run(
+        capsys,
+        "simulate",
+        "--road",
+        "harmonic:z0=0.01,omega=3",
+        "--t1",
+        "1",
+        "--out",
+        str(tmp_path / "no" / "such" / "dir.csv"),
+    )
     assert_user_error(code, err, "does not exist")
     code, _, err = run(capsys, "simulate", "--t1", "1")
     assert_user_error(code, err, "--road")

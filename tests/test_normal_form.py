@@ -83,7 +83,7 @@ def test_normal_form_jit_vmap_grad(passenger):
     batch = jax.tree_util.tree_map(lambda x: x * jnp.array([1.0, 1.1, 0.9]), passenger)
     om = jax.jit(jax.vmap(lambda c: qj.normal_form(c).omega))(batch)
     for i in range(3):
-        one = jax.tree_util.tree_map(lambda x: x[i], batch)
+        one = jax.tree_util.tree_map(lambda x, i=i: x[i], batch)
         np.testing.assert_allclose(om[i], qj.normal_form(one).omega, rtol=1e-14)
     # d omega2 / d mu1 by grad vs central differences
     f = lambda mu: qj.normal_form(passenger.replace(mu1=mu)).omega[1]

@@ -42,7 +42,9 @@ def test_no_equilibrium_rejected():
     qj.validate(car.replace(mu1=lim * 0.9999))
     # inside jit the equilibrium carries a runtime check instead of a silent NaN
     with pytest.raises(Exception, match="no static equilibrium"):
-        jax.jit(lambda c: c.static_equilibrium()[0])(car.replace(mu1=lim * 1.01)).block_until_ready()
+        jax.jit(lambda c: c.static_equilibrium()[0])(
+            car.replace(mu1=lim * 1.01)
+        ).block_until_ready()
 
 
 def test_passenger_frequencies_and_escape(passenger):
@@ -57,7 +59,7 @@ def test_passenger_frequencies_and_escape(passenger):
     load = -float(passenger.k1 * saddle + passenger.mu1 * saddle**2)
     assert load == pytest.approx(W, rel=1e-12)
     assert float(saddle) < float(x1s)
-    # well depth = potential difference between saddle and equilibrium of V(xi) = kappa xi^2/2 + mu1 xi^3/3
+    # well depth = V(saddle) - V(equilibrium), V(xi) = kappa xi^2/2 + mu1 xi^3/3
     xi = float(saddle - x1s)
     V = float(kap) * xi**2 / 2 + float(passenger.mu1) * xi**3 / 3
     assert float(depth) == pytest.approx(V, rel=1e-12)

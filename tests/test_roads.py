@@ -73,12 +73,15 @@ def test_sampled_spline_interpolates_smooth_profile():
     # cubic-spline error bounds (Hall and Meyer): |error of derivative k| <= c_k h^(4-k) z4,
     # c = 5/384, 1/24, 3/8, h the largest gap, z4 = max |4th derivative| (x2 for the ends)
     h, z4 = np.diff(t).max(), 0.01 * 3**4 + 0.002 * 7**4
-    np.testing.assert_allclose(zz, 0.01 * np.sin(3 * tt) + 0.002 * np.cos(7 * tt),
-                               atol=2 * 5 / 384 * h**4 * z4)
-    np.testing.assert_allclose(zd, 0.03 * np.cos(3 * tt) - 0.014 * np.sin(7 * tt),
-                               atol=2 / 24 * h**3 * z4)
-    np.testing.assert_allclose(zdd, -0.09 * np.sin(3 * tt) - 0.098 * np.cos(7 * tt),
-                               atol=2 * 3 / 8 * h**2 * z4)
+    np.testing.assert_allclose(
+        zz, 0.01 * np.sin(3 * tt) + 0.002 * np.cos(7 * tt), atol=2 * 5 / 384 * h**4 * z4
+    )
+    np.testing.assert_allclose(
+        zd, 0.03 * np.cos(3 * tt) - 0.014 * np.sin(7 * tt), atol=2 / 24 * h**3 * z4
+    )
+    np.testing.assert_allclose(
+        zdd, -0.09 * np.sin(3 * tt) - 0.098 * np.cos(7 * tt), atol=2 * 3 / 8 * h**2 * z4
+    )
     # knots are reproduced exactly, and derivatives are those of the same spline
     np.testing.assert_allclose(jax.vmap(road)(jnp.asarray(t))[0], z, atol=1e-15)
     zd_ad, zdd_ad = derivatives_by_ad(road, jnp.asarray(0.777))

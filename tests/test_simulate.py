@@ -14,8 +14,10 @@ def linear_frf(car, omega, z0):
     m1, m2, k1, k2, c2 = (float(getattr(car, k)) for k in ("m1", "m2", "k1", "k2", "c2"))
     w = omega
     Kd = np.array(
-        [[k1 + k2 - w**2 * m1 + 1j * w * c2, -k2 - 1j * w * c2],
-         [-k2 - 1j * w * c2, k2 - w**2 * m2 + 1j * w * c2]]
+        [
+            [k1 + k2 - w**2 * m1 + 1j * w * c2, -k2 - 1j * w * c2],
+            [-k2 - 1j * w * c2, k2 - w**2 * m2 + 1j * w * c2],
+        ]
     )
     F = z0 * np.array([-k2 - 1j * w * c2 + m1 * w**2, k2 + 1j * w * c2])
     return np.linalg.solve(Kd, F)
@@ -40,8 +42,16 @@ def test_linear_case_matches_frequency_response(omega):
     T = 2 * np.pi / omega
     n0 = int(np.ceil(t_settle / T))
     ts = (n0 + np.linspace(0, 1, 41)) * T
-    sim = qj.simulate(car, qj.Harmonic(z0=z0, omega=omega), ts[-1], ts=ts,
-                      solver=diffrax.Dopri8(), rtol=1e-12, atol=1e-15, max_steps=200_000)
+    sim = qj.simulate(
+        car,
+        qj.Harmonic(z0=z0, omega=omega),
+        ts[-1],
+        ts=ts,
+        solver=diffrax.Dopri8(),
+        rtol=1e-12,
+        atol=1e-15,
+        max_steps=200_000,
+    )
     X = linear_frf(car, omega, z0)
     x1s, x2s, _ = (float(v) for v in car.static_equilibrium())
     want1 = x1s + np.real(X[0] * np.exp(1j * omega * ts))
@@ -51,8 +61,9 @@ def test_linear_case_matches_frequency_response(omega):
     err2 = np.max(np.abs(np.asarray(sim.x2) - want2)) / amp[1]
     assert err1 < 1e-9 and err2 < 1e-9, (err1, err2)
     # derived channels are consistent: tire force, deflection
-    np.testing.assert_allclose(np.asarray(sim.tire_force), -float(car.k1) * np.asarray(sim.x1),
-                               rtol=1e-13)
+    np.testing.assert_allclose(
+        np.asarray(sim.tire_force), -float(car.k1) * np.asarray(sim.x1), rtol=1e-13
+    )
 
 
 def test_energy_conserved_without_damping():
@@ -63,8 +74,17 @@ def test_energy_conserved_without_damping():
     E_rest = float(qj.mechanical_energy(car, x1s, x2s, 0.0, 0.0, 0.0))
 
     def drift(rtol):
-        sim = qj.simulate(car, road, 5.0, dt=0.01, y0=y0, rtol=rtol, atol=rtol * 1e-2,
-                          solver=diffrax.Dopri8(), max_steps=20_000)
+        sim = qj.simulate(
+            car,
+            road,
+            5.0,
+            dt=0.01,
+            y0=y0,
+            rtol=rtol,
+            atol=rtol * 1e-2,
+            solver=diffrax.Dopri8(),
+            max_steps=20_000,
+        )
         E = qj.mechanical_energy(car, sim.x1 + sim.z, sim.x2, sim.v1, sim.v2, sim.z)
         assert float(jnp.std(sim.x2)) > 1e-3  # the motion is not trivial
         return float(jnp.max(jnp.abs(E - E[0]))) / (float(E[0]) - E_rest)
@@ -113,8 +133,9 @@ def test_gradient_matches_finite_differences(passenger):
     ts = jnp.linspace(0.0, 1.5, 151)
 
     def objective(car):
-        sim = qj.simulate(car, road, 1.5, ts=ts, rtol=1e-13, atol=1e-15, solver=diffrax.Dopri8(),
-                          max_steps=20_000)
+        sim = qj.simulate(
+            car, road, 1.5, ts=ts, rtol=1e-13, atol=1e-15, solver=diffrax.Dopri8(), max_steps=20_000
+        )
         # comfort and dynamic road-holding quantities, both O(1) here
         return jnp.mean(sim.a2**2) + 1e-6 * jnp.mean((sim.tire_force - car.weight) ** 2)
 

@@ -161,7 +161,7 @@ class QuarterCar(eqx.Module):
         small-oscillation frequencies); ``about="origin"`` uses k1 (the paper's
         expansion about x = 0).
         """
-        from ._normal_form import stiffness_matrices, modal_eigen
+        from ._normal_form import modal_eigen, stiffness_matrices
 
         M, _, K = stiffness_matrices(self, about)
         lam, _ = modal_eigen(M, K)
@@ -200,7 +200,11 @@ def _fmt(a) -> str:
     a = np.asarray(a)
     if a.ndim == 0:
         return f"{float(a):.6g}"
-    return "[" + ", ".join(f"{float(v):.6g}" for v in a.ravel()[:5]) + (", ...]" if a.size > 5 else "]")
+    return (
+        "["
+        + ", ".join(f"{float(v):.6g}" for v in a.ravel()[:5])
+        + (", ...]" if a.size > 5 else "]")
+    )
 
 
 PRESETS: dict[str, dict] = {
@@ -234,8 +238,5 @@ PRESETS: dict[str, dict] = {
 def preset_table() -> list[dict]:
     """Presets as a list of {name, values, source} (for `qcar presets`)."""
     return [
-        {"name": n, "values": dict(p["values"]), "source": p["source"]}
-        for n, p in PRESETS.items()
+        {"name": n, "values": dict(p["values"]), "source": p["source"]} for n, p in PRESETS.items()
     ]
-
-

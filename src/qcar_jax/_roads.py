@@ -9,7 +9,6 @@ same smooth z). ``t`` is a scalar time [s]; use ``jax.vmap`` for arrays.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -289,7 +288,9 @@ def parse_road(spec: str) -> Road:
     need, opt = _ROAD_KEYS[kind]
     if kind == "harmonic":
         if ("omega" in kv) == ("f" in kv):
-            raise QcarInputError(f"road spec {spec!r}: give exactly one of omega= (rad/s) or f= (Hz)")
+            raise QcarInputError(
+                f"road spec {spec!r}: give exactly one of omega= (rad/s) or f= (Hz)"
+            )
     unknown = sorted(set(kv) - need - opt)
     if unknown:
         raise QcarInputError(

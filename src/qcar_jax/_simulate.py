@@ -15,7 +15,16 @@ from ._params import QuarterCar
 from ._roads import Road
 
 SIMULATE_COLUMNS = (
-    "t", "z", "x1", "x2", "v1", "v2", "a1", "a2", "tire_force", "suspension_deflection",
+    "t",
+    "z",
+    "x1",
+    "x2",
+    "v1",
+    "v2",
+    "a1",
+    "a2",
+    "tire_force",
+    "suspension_deflection",
 )
 
 
@@ -123,14 +132,26 @@ def simulate(
         ts = t0f + dt * np.arange(n)
     ts = jnp.asarray(ts, dtype=float)
     return _simulate(
-        car, road, jnp.asarray(t0, dtype=float), jnp.asarray(t1, dtype=float), ts, y0,
-        solver or diffrax.Tsit5(), rtol, atol, max_steps, adjoint, detect_escape, throw,
+        car,
+        road,
+        jnp.asarray(t0, dtype=float),
+        jnp.asarray(t1, dtype=float),
+        ts,
+        y0,
+        solver or diffrax.Tsit5(),
+        rtol,
+        atol,
+        max_steps,
+        adjoint,
+        detect_escape,
+        throw,
     )
 
 
 @eqx.filter_jit
-def _simulate(car, road, t0, t1, ts, y0, solver, rtol, atol, max_steps, adjoint, detect_escape,
-              throw):
+def _simulate(
+    car, road, t0, t1, ts, y0, solver, rtol, atol, max_steps, adjoint, detect_escape, throw
+):
     warn_if_float32(car.k1, ts)
     x1s, x2s, _ = car.static_equilibrium()
     if y0 is None:
@@ -142,6 +163,7 @@ def _simulate(car, road, t0, t1, ts, y0, solver, rtol, atol, max_steps, adjoint,
 
     event = None
     if detect_escape:
+
         def cond(t, y, args, **kw):
             c, r = args
             x1 = y[0] - r(t)[0]

@@ -18,8 +18,12 @@ def register(sub) -> None:
             "forcing.gravity_i. omega in rad/s, SI units throughout."
         ),
     )
-    p.add_argument("--about", choices=("equilibrium", "origin"), default="equilibrium",
-                   help="expansion point (default: equilibrium)")
+    p.add_argument(
+        "--about",
+        choices=("equilibrium", "origin"),
+        default="equilibrium",
+        help="expansion point (default: equilibrium)",
+    )
     add_vehicle_args(p)
     add_output_args(p)
     p.set_defaults(func=run)

@@ -9,9 +9,11 @@ from ._common import add_output_args
 
 
 def register(sub) -> None:
-    p = sub.add_parser("presets", help="list the preset vehicles (values in SI units, sources)",
-                       description="List the preset vehicles with their parameter values "
-                                   "(SI units) and sources.")
+    p = sub.add_parser(
+        "presets",
+        help="list the preset vehicles (values in SI units, sources)",
+        description="List the preset vehicles with their parameter values (SI units) and sources.",
+    )
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     add_output_args(p)
     p.set_defaults(func=run)

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
-
 from .._errors import QcarInputError
 from .._io import write_csv
 from ._common import (
-    add_output_args, add_vehicle_args, check_output_path, finite_float, road_from_args,
-    vehicle_from_args, warn,
+    add_output_args,
+    add_vehicle_args,
+    check_output_path,
+    finite_float,
+    road_from_args,
+    vehicle_from_args,
+    warn,
 )
 
 
@@ -23,15 +27,31 @@ def register(sub) -> None:
             "positive), suspension_deflection [m] (zero at rest)."
         ),
     )
-    p.add_argument("--road", required=True, metavar="SPEC",
-                   help="ground input, e.g. harmonic:z0=0.01,omega=30 (see FORMATS.md)")
+    p.add_argument(
+        "--road",
+        required=True,
+        metavar="SPEC",
+        help="ground input, e.g. harmonic:z0=0.01,omega=30 (see FORMATS.md)",
+    )
     p.add_argument("--t1", type=finite_float, required=True, help="end time [s]")
-    p.add_argument("--dt", type=finite_float, default=1e-3, help="output interval [s] (default 0.001)")
-    p.add_argument("--solver", choices=("tsit5", "dopri5", "dopri8", "kvaerno5"), default="tsit5",
-                   help="Diffrax solver (default tsit5)")
-    p.add_argument("--rtol", type=finite_float, default=1e-8, help="relative tolerance (default 1e-8)")
-    p.add_argument("--atol", type=finite_float, default=1e-10, help="absolute tolerance [m] (default 1e-10)")
-    p.add_argument("--max-steps", type=int, default=2**18, help="solver step limit (default 262144)")
+    p.add_argument(
+        "--dt", type=finite_float, default=1e-3, help="output interval [s] (default 0.001)"
+    )
+    p.add_argument(
+        "--solver",
+        choices=("tsit5", "dopri5", "dopri8", "kvaerno5"),
+        default="tsit5",
+        help="Diffrax solver (default tsit5)",
+    )
+    p.add_argument(
+        "--rtol", type=finite_float, default=1e-8, help="relative tolerance (default 1e-8)"
+    )
+    p.add_argument(
+        "--atol", type=finite_float, default=1e-10, help="absolute tolerance [m] (default 1e-10)"
+    )
+    p.add_argument(
+        "--max-steps", type=int, default=2**18, help="solver step limit (default 262144)"
+    )
     p.add_argument("--plot", metavar="FILE.png", default=None, help="also draw the channels")
     add_vehicle_args(p)
     add_output_args(p)
@@ -41,8 +61,12 @@ def register(sub) -> None:
 def solver_by_name(name: str):
     import diffrax
 
-    return {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5, "dopri8": diffrax.Dopri8,
-            "kvaerno5": diffrax.Kvaerno5}[name]()
+    return {
+        "tsit5": diffrax.Tsit5,
+        "dopri5": diffrax.Dopri5,
+        "dopri8": diffrax.Dopri8,
+        "kvaerno5": diffrax.Kvaerno5,
+    }[name]()
 
 
 def run(args) -> None:
@@ -69,8 +93,17 @@ def run(args) -> None:
     dur = road.duration()
     if type(road).__name__ == "Sampled" and args.t1 > dur * (1 + 1e-12):
         raise QcarInputError(f"--t1 {args.t1} is beyond the end of the road file (t = {dur:g} s)")
-    sim = simulate(car, road, args.t1, dt=args.dt, solver=solver_by_name(args.solver),
-                   rtol=args.rtol, atol=args.atol, max_steps=args.max_steps, throw=False)
+    sim = simulate(
+        car,
+        road,
+        args.t1,
+        dt=args.dt,
+        solver=solver_by_name(args.solver),
+        rtol=args.rtol,
+        atol=args.atol,
+        max_steps=args.max_steps,
+        throw=False,
+    )
     if sim.result == diffrax.RESULTS.max_steps_reached:
         raise QcarInputError(
             f"the solver needed more than --max-steps {args.max_steps} steps before t1 = "
@@ -86,8 +119,10 @@ def run(args) -> None:
             f"the saddle at {float(saddle):.6g} m); the output stops there"
         )
     if bool(sim.tension):
-        warn(f"the tire is in tension (x1 > 0, pulling on the road) for "
-             f"{100 * float(sim.tension_fraction):.3g} % of the samples; a real tire would lift off")
+        warn(
+            f"the tire is in tension (x1 > 0, pulling on the road) for "
+            f"{100 * float(sim.tension_fraction):.3g} % of the samples; a real tire would lift off"
+        )
     write_csv(args.out, SIMULATE_COLUMNS, cols)
     if args.plot:
         plot_simulation(cols, args.plot)

@@ -78,6 +78,7 @@ def run_command(build_parser, argv) -> int:
 # Vehicle options, common to every subcommand
 # ---------------------------------------------------------------------------
 
+
 def finite_float(text: str) -> float:
     try:
         x = float(text)
@@ -94,12 +95,20 @@ def add_vehicle_args(p: argparse.ArgumentParser) -> None:
         "--preset or --params, then per-parameter overrides (SI units: kg, N/m, N s/m, "
         "N/m^2, m/s^2)",
     )
-    g.add_argument("--preset", default=None, help="preset name (default: passenger; see `qcar presets`)")
-    g.add_argument("--params", metavar="FILE.json", default=None,
-                   help="JSON object with keys m1 m2 k1 k2 c2 mu1 (optional g)")
+    g.add_argument(
+        "--preset", default=None, help="preset name (default: passenger; see `qcar presets`)"
+    )
+    g.add_argument(
+        "--params",
+        metavar="FILE.json",
+        default=None,
+        help="JSON object with keys m1 m2 k1 k2 c2 mu1 (optional g)",
+    )
     for name, desc in (
-        ("m1", "unsprung mass [kg]"), ("m2", "sprung mass [kg]"),
-        ("k1", "linear tire stiffness [N/m]"), ("k2", "suspension stiffness [N/m]"),
+        ("m1", "unsprung mass [kg]"),
+        ("m2", "sprung mass [kg]"),
+        ("k1", "linear tire stiffness [N/m]"),
+        ("k2", "suspension stiffness [N/m]"),
         ("c2", "suspension damping [N s/m]"),
         ("mu1", "quadratic tire coefficient [N/m^2]; tire force -(k1 x1 + mu1 x1^2)"),
         ("g", "gravity [m/s^2] (default 9.81)"),
@@ -108,8 +117,11 @@ def add_vehicle_args(p: argparse.ArgumentParser) -> None:
 
 
 def add_output_args(p: argparse.ArgumentParser, default_out: str = "-") -> None:
-    p.add_argument("--out", default=default_out,
-                   help=f"output file, written atomically ('-' = stdout; default {default_out})")
+    p.add_argument(
+        "--out",
+        default=default_out,
+        help=f"output file, written atomically ('-' = stdout; default {default_out})",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
 
 
@@ -123,8 +135,11 @@ def vehicle_from_args(args):
         car = QuarterCar.from_json(args.params)
     else:
         car = QuarterCar.preset(args.preset or "passenger")
-    over = {k: getattr(args, k) for k in ("m1", "m2", "k1", "k2", "c2", "mu1", "g")
-            if getattr(args, k, None) is not None}
+    over = {
+        k: getattr(args, k)
+        for k in ("m1", "m2", "k1", "k2", "c2", "mu1", "g")
+        if getattr(args, k, None) is not None
+    }
     if over:
         car = car.replace(**over)
     return validate(car)
