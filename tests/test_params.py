@@ -130,3 +130,24 @@ def test_new_values_do_not_recompile(passenger):
     with count_compilations() as recs2:
         jax.jit(lambda c: c.k1 * 3.0)(passenger).block_until_ready()
     assert len(recs2) >= 1
+
+
+def test_float32_warns_and_library_leaves_x64_alone():
+    """Without x64 the library warns instead of silently losing digits; importing it
+    does not flip global JAX settings."""
+    import subprocess
+    import sys
+
+    code = (
+        "import warnings, jax\n"
+        "import qcar_jax as qj\n"
+        "assert not jax.config.jax_enable_x64\n"
+        "with warnings.catch_warnings(record=True) as w:\n"
+        "    warnings.simplefilter('always')\n"
+        "    qj.normal_form(qj.QuarterCar.preset('passenger'))\n"
+        "assert any('float32' in str(x.message) for x in w), [str(x.message) for x in w]\n"
+        "print('ok')\n"
+    )
+    env = {k: v for k, v in __import__("os").environ.items() if k != "JAX_ENABLE_X64"}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert r.returncode == 0 and "ok" in r.stdout, r.stderr
