@@ -326,26 +326,32 @@ def _hb_solve(p: _Point, c0, H: int, hb: HarmonicBalance):
     N = hb.n_samples(H)
     residual, jacobian, _ = _hb_system(p, H, N)
 
+    T = jnp.asarray(_hb_ops(H, N)[0])
+
+    def outside(c):
+        u1 = T @ c[: 2 * H + 1]
+        return jnp.any(jnp.where(p.mus > 0, u1 < p.usad, u1 > p.usad))
+
     def cond(s):
-        c, it, dn, done = s
-        return (~done) & (it < hb.max_iter)
+        return (~s[3]) & (s[1] < hb.max_iter)
 
     def body(s):
-        c, it, _, _ = s
+        c, it, _, _, left = s
         d = jnp.linalg.solve(jacobian(c, p.omega), -residual(c, p.omega))
         dn = jnp.max(jnp.abs(d))
         # limit a wild first step (far start): at most the current size, or 1 (z0)
         lim = jnp.maximum(1.0, jnp.max(jnp.abs(c)))
         ok = jnp.isfinite(dn)
         c = jnp.where(ok, c + d * jnp.minimum(1.0, lim / dn), c)
-        return c, it + 1, jnp.where(ok, dn, jnp.inf), (dn < hb.tol) | ~ok
+        left = left | outside(c)
+        return c, it + 1, jnp.where(ok, dn, jnp.inf), (dn < hb.tol) | ~ok, left
 
-    init = (c0, jnp.array(0), jnp.array(jnp.inf), jnp.array(False))
-    c, it, dn, _ = jax.lax.while_loop(cond, body, init)
+    init = (c0, jnp.array(0), jnp.array(jnp.inf), jnp.array(False), jnp.array(False))
+    c, it, dn, _, left = jax.lax.while_loop(cond, body, init)
     v = c.reshape(2, 2 * H + 1)
     tail = jnp.max(jnp.abs(v[:, jnp.array([H, 2 * H])]))
     conv = (dn < 1e-10) & jnp.all(jnp.isfinite(c)) & (tail <= hb.tail_tol * jnp.max(jnp.abs(v)))
-    return c, conv, dn, it
+    return c, conv, dn, it, left
 
 
 def _first_order_matrix(p: _Point, u1):
@@ -486,7 +492,7 @@ def _solve(car, omega, z0, c_guess, H: int, method, H_hb: int):
     p = _point(car, omega, z0)
     if isinstance(method, HarmonicBalance):
         hb = method
-        c, conv, dn, it = _hb_solve(p, c_guess, H_hb, hb)
+        c, conv, dn, it, left = _hb_solve(p, c_guess, H_hb, hb)
         Phi = _magnus_monodromy(p, c, H_hb, hb.floquet_steps)
         harm = _pad_harmonics(_from_vec(c, H_hb, p.scale), H)
         _, _, T = _hb_system(p, H_hb, hb.n_samples(H_hb))
@@ -495,9 +501,9 @@ def _solve(car, omega, z0, c_guess, H: int, method, H_hb: int):
     else:
         sh = method
         if sh.start == "harmonic-balance":
-            c_hb, _, _, _ = _hb_solve(p, c_guess, H_hb, sh.hb)
+            c_hb, _, _, _, left = _hb_solve(p, c_guess, H_hb, sh.hb)
         else:
-            c_hb = c_guess
+            c_hb, left = c_guess, jnp.array(False)
         w0 = _state_from_vec(c_hb, H_hb)
         w, Phi, q, u1s, dn, ok, it = _shoot(p, w0, H, sh, sh.max_newton)
         conv = ok & (dn < sh.tol)
@@ -511,6 +517,7 @@ def _solve(car, omega, z0, c_guess, H: int, method, H_hb: int):
     out_of_well = jnp.where(p.mus > 0, u1s < p.usad, u1s > p.usad)
     escaped = jnp.any(out_of_well) | ~jnp.all(jnp.isfinite(u1s)) | ~jnp.isfinite(dn)
     converged = conv & ~escaped & jnp.all(jnp.isfinite(Phi))
+    escaped = escaped | (left & ~converged)
     maxf = jnp.where(converged, jnp.abs(mult[0]), jnp.nan)
     nanh = jax.tree.map(lambda a: jnp.where(converged, a, jnp.nan), harm)
     state0 = jnp.concatenate([w[:2], w[2:] * p.omega]) * p.scale
@@ -570,7 +577,7 @@ def periodic_steady_state(
     harmonics: int = 3,
     method: Shooting | HarmonicBalance | str | None = None,
     guess: Harmonics | None = None,
-    guess_order: int = 3,
+    guess_order: int = 1,
 ) -> PeriodicSteadyState:
     """Exact periodic steady state for the ground input z = z0 cos(omega t).
 

@@ -1,0 +1,173 @@
+"""Batched exact steady states: broadcasting, chunking and sharding over devices.
+
+`exact_sweep` evaluates `periodic_steady_state` for any batch of (vehicle, z0,
+omega): the inputs broadcast against each other (NumPy rules; a batched
+`QuarterCar` has fields with a leading shape), the flattened batch is cut into
+chunks of fixed size (so memory stays bounded for 1e6 points and the compiled
+program is reused: one compilation per chunk size, kept in JAX's persistent
+cache), and every chunk is sharded over all JAX devices with ``jax.shard_map``
+and ``vmap`` inside, so each device runs its own while-loops independently.
+
+The same code runs on one CPU, several CPU devices
+(``XLA_FLAGS=--xla_force_host_platform_device_count=N``), GPUs, and several hosts
+under ``jax.distributed``: each process passes the same inputs, holds its own
+slice of every chunk, and the results are gathered on every host.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from ._params import PARAM_NAMES, QuarterCar
+from ._periodic import PeriodicSteadyState, _default_method, _guess_vec, _hb_size, _solve
+from ._progress import Progress
+
+__all__ = ["exact_sweep", "sweep_mesh"]
+
+_AXIS = "batch"
+_CACHE: dict = {}
+
+
+def sweep_mesh(devices=None) -> jax.sharding.Mesh:
+    """A 1-D device mesh (axis ``"batch"``) over ``devices`` (default: all devices of
+    all processes, ``jax.devices()``)."""
+    devs = list(jax.devices() if devices is None else devices)
+    return jax.sharding.Mesh(np.array(devs), (_AXIS,))
+
+
+def _point_fn(method, H: int, H_hb: int, guess_order: int):
+    def one(row):
+        car = QuarterCar(*(row[i] for i in range(7)))
+        omega, z0 = row[7], row[8]
+        c0 = _guess_vec(car, omega, z0, None, H_hb, guess_order)
+        return _solve(car, omega, z0, c0, H, method, H_hb)[0]
+
+    return one
+
+
+def _compiled(method, H: int, H_hb: int, guess_order: int, mesh):
+    key = (repr(method), H, H_hb, guess_order, tuple(d.id for d in mesh.devices.flat))
+    fn = _CACHE.get(key)
+    if fn is None:
+        one = jax.vmap(_point_fn(method, H, H_hb, guess_order))
+        fn = jax.jit(
+            jax.shard_map(one, mesh=mesh, in_specs=P(_AXIS), out_specs=P(_AXIS), check_vma=False)
+        )
+        _CACHE[key] = fn
+    return fn
+
+
+def _to_host(x) -> np.ndarray:
+    if getattr(x, "is_fully_addressable", True):
+        return np.asarray(x)
+    from jax.experimental import multihost_utils
+
+    return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+
+
+def _chunk_size(n: int, chunk_size: int, nd: int) -> int:
+    """Fixed chunk size: the next power of two >= n (few distinct compiled shapes),
+    at most chunk_size, a multiple of the device count."""
+    c = min(int(chunk_size), 1 << max(0, math.ceil(math.log2(max(n, 1)))))
+    c = max(c, nd)
+    return int(math.ceil(c / nd) * nd)
+
+
+def exact_sweep(
+    car: QuarterCar,
+    omegas,
+    z0,
+    *,
+    harmonics: int = 3,
+    method=None,
+    chunk_size: int = 2048,
+    progress: bool | Progress | None = None,
+    guess_order: int = 1,
+    mesh: jax.sharding.Mesh | None = None,
+) -> PeriodicSteadyState:
+    """Exact periodic steady states for a batch of (vehicle, z0, omega).
+
+    Args:
+        car: a `QuarterCar`, possibly batched (fields with a leading shape).
+        omegas: forcing frequencies [rad/s], any shape; z0: ground amplitude(s) [m].
+            ``car`` fields, ``omegas`` and ``z0`` broadcast together (e.g.
+            ``omegas[None, :]`` with ``z0[:, None]`` for a grid).
+        harmonics: harmonics reported (H >= 1).
+        method: `HarmonicBalance` (default) or `Shooting` (see
+            `periodic_steady_state`).
+        chunk_size: points per compiled call (memory bound: about 50 kB a point
+            with the default method); a sweep of n points runs ceil(n / chunk) calls
+            of one fixed shape.
+        progress: a progress bar on stderr: ``None`` = when stderr is a terminal and
+            there is more than one chunk, ``True``/``False``, or a `Progress`.
+        mesh: device mesh (default all devices, `sweep_mesh`).
+
+    Returns a `PeriodicSteadyState` of NumPy arrays with the broadcast batch shape.
+    Failing points (no convergence, escape from the tire potential well) are
+    flagged (``converged=False``, ``escaped``) with NaN coefficients; they never
+    abort the batch. Runs with x64 (float64) enabled.
+    """
+    method = _default_method(method)
+    H = int(harmonics)
+    if H < 1:
+        raise ValueError(f"harmonics must be >= 1, got {harmonics}")
+    H_hb = _hb_size(method, H)
+    fields = [np.asarray(getattr(car, k), dtype=float) for k in PARAM_NAMES]
+    om = np.asarray(omegas, dtype=float)
+    zz = np.asarray(z0, dtype=float)
+    shape = np.broadcast_shapes(om.shape, zz.shape, *(f.shape for f in fields))
+    cols = [np.broadcast_to(a, shape).reshape(-1) for a in (*fields, om, zz)]
+    X = np.stack(cols, axis=1)  # (n, 9)
+    n = X.shape[0]
+    mesh = sweep_mesh() if mesh is None else mesh
+    nd = mesh.devices.size
+    chunk = _chunk_size(n, chunk_size, nd)
+    fn = _compiled(method, H, H_hb, int(guess_order), mesh)
+    sharding = NamedSharding(mesh, P(_AXIS))
+    n_chunks = max(1, math.ceil(n / chunk))
+    if isinstance(progress, Progress):
+        bar, own = progress, False
+    else:
+        enabled = None if progress is None else bool(progress)
+        if progress is None and n_chunks == 1:
+            enabled = False
+        bar, own = Progress(n, "exact sweep", enabled=enabled), True
+    parts = []
+    try:
+        for i in range(n_chunks):
+            blk = X[i * chunk : (i + 1) * chunk]
+            m = blk.shape[0]
+            if m < chunk:  # pad with the last point (converges like it; discarded)
+                blk = np.concatenate([blk, np.repeat(blk[-1:], chunk - m, axis=0)], 0)
+            xs = jax.make_array_from_callback(blk.shape, sharding, lambda idx, b=blk: b[idx])
+            out = fn(xs)
+            out = jax.tree.map(lambda a, m=m: _to_host(a)[:m], out)
+            parts.append(out)
+            bar.update(m)
+    finally:
+        if own:
+            bar.__exit__(None, None, None)
+    res = jax.tree.map(lambda *a: np.concatenate(a, axis=0), *parts)
+    return jax.tree.map(lambda a: a.reshape(shape + a.shape[1:]), res)
+
+
+def sweep_arrays(res: PeriodicSteadyState) -> dict[str, np.ndarray]:
+    """Flat {name: array} view of a 1-D sweep result (for files and plots)."""
+    return {
+        "omega": np.asarray(res.omega),
+        "converged": np.asarray(res.converged),
+        "stable": np.asarray(res.stable),
+        "max_floquet": np.asarray(res.max_floquet),
+        "tire_tension": np.asarray(res.tire_tension),
+        "escaped": np.asarray(res.escaped),
+    }
+
+
+def _as_jnp(res):
+    return jax.tree.map(jnp.asarray, res)
