@@ -36,5 +36,13 @@ from ._simulate import simulate as simulate
 # --- exact periodic steady state and sweeps --------------------------------
 # --- tuning -----------------------------------------------------------------
 # --- fitting ----------------------------------------------------------------
+from ._fit import FitResult as FitResult
+from ._fit import fit as fit
+from ._fleet import fit_fleet as fit_fleet
+from ._logs import Log as Log
+from ._logs import estimate_noise as estimate_noise
+from ._logs import make_log as make_log
+from ._logs import read_log as read_log
+from ._logs import synthetic_log as synthetic_log
 
 __version__ = "0.1.0"

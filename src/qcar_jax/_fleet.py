@@ -1,0 +1,195 @@
+"""Fleet fits: many vehicles' logs fitted in one vmapped, device-sharded call.
+
+Each vehicle has its own parameters (and start); its logs are padded to a
+common length (padding has weight 0, and the spline of z is built on the real
+samples only, so padding changes nothing) and stacked into one batched
+`Problem`. The built-in Levenberg-Marquardt (`qcar_jax._fit.lm_solve`, the
+same update as the single-vehicle fit) runs as one ``lax.while_loop`` under
+``jax.vmap``, inside ``jax.shard_map`` over a 1-D mesh of all devices (the
+batch is padded to a multiple of the device count), so each device runs its
+own shard's loop independently. On one CPU this is plain vmap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._errors import QcarInputError
+from ._fit import (
+    FIT_NAMES,
+    FitResult,
+    _make_result,
+    _parse_fit,
+    _start_car,
+    auto_substeps,
+    build_problem,
+    evaluate,
+    lm_solve,
+)
+from ._logs import Log
+from ._params import QuarterCar
+
+
+def pad_log(log: Log, n: int) -> Log:
+    """``log`` padded to ``n`` samples (weight 0; times continue at the last
+    interval, z and channels hold their last values) and stripped of its
+    static name/vehicle, so that logs of different vehicles stack."""
+    m = log.n_samples
+    if n < m:
+        raise ValueError("cannot pad to fewer samples")
+    k = n - m
+    t = np.asarray(log.t)
+    dt = t[-1] - t[-2]
+    tp = np.concatenate([t, t[-1] + dt * np.arange(1, k + 1)])
+    edge = lambda a: np.concatenate([np.asarray(a), np.repeat(np.asarray(a)[-1:], k, axis=0)])
+    return Log(
+        t=jnp.asarray(tp),
+        z=jnp.asarray(edge(log.z)),
+        y=jnp.asarray(edge(log.y)),
+        weight=jnp.asarray(np.concatenate([np.asarray(log.weight), np.zeros(k)])),
+        sigma=log.sigma,
+        sigma_z=log.sigma_z,
+        channels=log.channels,
+        name="",
+        vehicle=None,
+    )
+
+
+def _stack(trees):
+    return jax.tree.map(lambda *x: jnp.stack(x), *trees)
+
+
+@eqx.filter_jit
+def _fleet_solve(u0, prob, max_steps, xtol, ftol):
+    from jax.sharding import Mesh
+    from jax.sharding import PartitionSpec as Ps
+
+    devices = np.array(jax.devices())
+    mesh = Mesh(devices, ("v",))
+    dyn, static = eqx.partition(prob, eqx.is_array)
+
+    def local(u, d):
+        p = eqx.combine(d, static)
+        return jax.vmap(lambda uu, pp: lm_solve(uu, pp, max_steps, xtol, ftol))(u, p)
+
+    st = jax.shard_map(
+        local, mesh=mesh, in_specs=(Ps("v"), Ps("v")), out_specs=Ps("v"), check_vma=False
+    )(u0, dyn)
+    return st
+
+
+def fit_fleet(
+    cars: QuarterCar | Sequence[QuarterCar],
+    logs: Sequence[Log | Sequence[Log]],
+    *,
+    fit: Sequence[str] | str = FIT_NAMES,
+    init=None,
+    steps: int = 100,
+    roads=None,
+    fit_initial_state: bool = False,
+    fit_offsets: bool = False,
+    substeps: int | None = None,
+    z_noise: bool = True,
+    xtol: float = 1e-10,
+    ftol: float = 1e-13,
+    names: Sequence[str] | None = None,
+) -> list[FitResult]:
+    """Fit each vehicle of a fleet to its own logs, all in one batched call.
+
+    Args:
+        cars: one `QuarterCar` per vehicle (known masses, g and the start), or
+            one for all.
+        logs: per vehicle, a `Log` or a list of logs; every vehicle must have
+            the same number of logs with the same channels, position by
+            position (lengths may differ).
+        init: start values {name: value} for all vehicles, or one mapping per
+            vehicle.
+        roads: per vehicle, None or a list of `Road` (one per log) -- the
+            roads' structure must be the same for every vehicle.
+        names: vehicle labels for messages.
+        Other options as in `qcar_jax.fit` (built-in LM only).
+
+    Returns one `FitResult` per vehicle (the same numbers as fitting each
+    vehicle alone with ``continuation=False``).
+    """
+    t0 = time.perf_counter()
+    fit = _parse_fit(fit)
+    per_vehicle = [[lg] if isinstance(lg, Log) else list(lg) for lg in logs]
+    nv = len(per_vehicle)
+    if nv == 0:
+        raise QcarInputError("no vehicles to fit")
+    if isinstance(cars, QuarterCar) and np.ndim(cars.k1) == 0:
+        cars = [cars] * nv
+    cars = list(cars)
+    if len(cars) != nv:
+        raise QcarInputError(f"{len(cars)} vehicles given for {nv} sets of logs")
+    inits = init if isinstance(init, Sequence) and not isinstance(init, str) else [init] * nv
+    if len(inits) != nv:
+        raise QcarInputError(f"{len(inits)} start values given for {nv} vehicles")
+    starts = [_start_car(c, i) for c, i in zip(cars, inits, strict=True)]
+    nlog = {len(v) for v in per_vehicle}
+    if len(nlog) != 1:
+        raise QcarInputError("every vehicle of a fleet needs the same number of logs")
+    nlog = nlog.pop()
+    for j in range(nlog):
+        chans = {v[j].channels for v in per_vehicle}
+        if len(chans) != 1:
+            raise QcarInputError(
+                f"log {j} of the fleet's vehicles has different channels: "
+                + "; ".join(",".join(c) for c in sorted(chans))
+            )
+    roads = [None] * nv if roads is None else list(roads)
+    sub = substeps or max(auto_substeps(s, v) for s, v in zip(starts, per_vehicle, strict=True))
+    nmax = [max(v[j].n_samples for v in per_vehicle) for j in range(nlog)]
+    probs = []
+    for s, v, rd in zip(starts, per_vehicle, roads, strict=True):
+        padded = [pad_log(lg, nmax[j]) for j, lg in enumerate(v)]
+        p = build_problem(
+            s,
+            padded,
+            fit=fit,
+            roads=rd,
+            fit_initial_state=fit_initial_state,
+            fit_offsets=fit_offsets,
+            substeps=sub,
+        )
+        # the real lengths (the spline of z ends there) and the cutoff
+        p = dataclasses.replace(
+            p,
+            n_valid=tuple(jnp.asarray(lg.n_samples) for lg in v),
+            cutoff=tuple(jnp.asarray(nmax[j]) for j in range(nlog)),
+        )
+        probs.append(p)
+    nd = len(jax.devices())
+    nb = -(-nv // nd) * nd
+    batch = _stack(probs + [probs[-1]] * (nb - nv))
+    u0 = jnp.zeros((nb, probs[0].n_unknowns))
+    st = _fleet_solve(u0, batch, int(steps), xtol, ftol)
+    seconds = time.perf_counter() - t0
+    from ._uncertainty import fit_uncertainty
+
+    results = []
+    for i in range(nv):
+        u = np.asarray(st.u[i])
+        prob = probs[i]
+        r, J = evaluate(u, prob)
+        unc = fit_uncertainty(u, prob, z_noise=z_noise, rj=(r, J))
+        warnings = list(unc["warnings"])
+        conv = bool(st.converged[i])
+        if not conv:
+            warnings.append(f"the optimizer did not converge in {steps} steps")
+        res = _make_result(
+            u, prob, r, unc, conv, int(st.iteration[i]), seconds, warnings, "lm (fleet)"
+        )
+        noise = {
+            (per_vehicle[i][j].name or f"log{j}"): val for j, val in enumerate(res.noise.values())
+        }
+        results.append(dataclasses.replace(res, noise=noise))
+    return results

@@ -1,0 +1,143 @@
+"""Standard errors and correlations of fitted parameters (see docs/fitting.md).
+
+At the optimum u* of the weighted least-squares problem with residuals
+r = (model - measured) / sigma and Jacobian J = dr/du:
+
+* **Cramér-Rao bound** (measurement noise only): Cov_u = H^-1, H = J^T J (the
+  Gauss-Newton Hessian of 0.5 |r|^2, i.e. the Fisher information under white
+  Gaussian noise of the stated levels).
+* **Noisy input** (the default): the measured ground height z drives the
+  model, so its noise e_z (white, sigma_z) enters the residuals as J_z e_z
+  with J_z = dr/dz. Linearising the estimator, u* - u_true = -H^-1 J^T (e_y +
+  J_z e_z), hence the sandwich
+
+      Cov_u = H^-1 J^T (I + sigma_z^2 J_z J_z^T) J H^-1
+            = H^-1 (H + sigma_z^2 A A^T) H^-1,   A = J^T J_z  (P x N),
+
+  where each row of A is one reverse-mode product (a VJP through the
+  simulation with respect to the z samples). Cost: P VJPs per log.
+
+Physical covariances follow by the chain rule (k = k_ref exp(u), mu1 =
+mu1_ref + s u). Parameters that the channels do not identify are named in a
+warning: relative standard error above 50 % (mu1: relative to max(|mu1|,
+0.1 k1^2 / 4W)), or a near-singular Fisher information (normalised condition
+number above 1e12).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._fit import Problem, evaluate, log_residuals
+
+UNIDENTIFIED_REL = 0.5
+SINGULAR_COND = 1e12
+
+
+@eqx.filter_jit
+def _z_products(u, prob: Problem, k: int, Jk):
+    """A_k = J_k^T dr_k/dz_k (P x N_k): one VJP per parameter."""
+    lg = prob.logs[k]
+    f = lambda z: log_residuals(prob, u, k, z=z).ravel()
+    _, vjp = jax.vjp(f, lg.z)
+    A = jax.vmap(lambda ct: vjp(ct)[0])(Jk.T)
+    return A * lg.weight[None, :]
+
+
+def _pinv_sym(H):
+    w, V = np.linalg.eigh(H)
+    tol = max(w.max(), 0) * 1e-15 * len(w)
+    winv = np.where(w > tol, 1.0 / np.where(w > tol, w, 1.0), 0.0)
+    return (V * winv) @ V.T
+
+
+def fit_uncertainty(u, prob: Problem, *, z_noise: bool = True, rj=None) -> dict:
+    """Covariances of the fitted physical parameters at ``u``.
+
+    Returns {``cov``: sandwich covariance (or the Cramér-Rao one when
+    ``z_noise`` is False or no log is driven by its z), ``cov_cramer_rao``,
+    ``cov_u``, ``hessian`` (J^T J in u), ``expected_loss`` (the loss expected
+    at the truth under the noise model, z-noise included: 1 + sigma_z^2
+    trace(J_z J_z^T) / n, trace by a Hutchinson estimate), ``warnings``}. Covariances are in SI
+    units squared, in ``prob.fit`` order. ``rj``: (residuals, Jacobian) at u
+    if already known.
+    """
+    u = jnp.asarray(u, dtype=float)
+    _, J = evaluate(u, prob) if rj is None else rj
+    H = J.T @ J
+    # normalise for the inverse (parameters of very different scales)
+    d = np.sqrt(np.maximum(np.diag(H), 1e-300))
+    Hn = H / np.outer(d, d)
+    Hn_inv = _pinv_sym(Hn)
+    H_inv = Hn_inv / np.outer(d, d)
+    B = np.zeros_like(H)
+    n_used = 0
+    extra = 0.0  # expected sum of squared residuals due to the noise of z
+    rng = np.random.default_rng(0)
+    row = 0
+    for k, lg in enumerate(prob.logs):
+        m = lg.t.shape[0] * len(lg.channels)
+        n_used += int(np.sum(np.asarray(lg.weight) > 0)) * len(lg.channels)
+        sz = float(lg.sigma_z)
+        if z_noise and prob.roads[k] is None and sz > 0:
+            A = np.asarray(_z_products(u, prob, k, jnp.asarray(J[row : row + m])))
+            B += sz**2 * (A @ A.T)
+            # Hutchinson estimate of trace(J_z J_z^T) from random-sign probes
+            # (same shapes as J: no new compilation)
+            probe = rng.choice([-1.0, 1.0], size=J[row : row + m].shape)
+            Ap = np.asarray(_z_products(u, prob, k, jnp.asarray(probe)))
+            extra += sz**2 * float(np.mean(np.sum(Ap**2, axis=1)))
+        row += m
+    cov_u_cr = H_inv
+    cov_u = H_inv @ (H + B) @ H_inv
+    P = prob.n_params
+    car, _ = prob.unpack(u)
+    D = np.array([float(prob.mu_scale) if n == "mu1" else float(getattr(car, n)) for n in prob.fit])
+    cov = cov_u[:P, :P] * np.outer(D, D)
+    cov_cr = cov_u_cr[:P, :P] * np.outer(D, D)
+    warnings = identifiability_warnings(prob, car, cov_cr, Hn[:P, :P])
+    expected = (n_used + extra) / max(n_used, 1)
+    return {
+        "cov": cov,
+        "cov_cramer_rao": cov_cr,
+        "cov_u": cov_u,
+        "hessian": H,
+        "expected_loss": expected,
+        "warnings": warnings,
+    }
+
+
+def identifiability_warnings(prob: Problem, car, cov, Hn) -> list[str]:
+    """Warnings naming parameters the data do not identify."""
+    out = []
+    se = np.sqrt(np.maximum(np.diag(cov), 0))
+    W = float(car.weight)
+    for j, n in enumerate(prob.fit):
+        v = float(getattr(car, n))
+        ref = max(abs(v), 0.1 * float(car.k1) ** 2 / (4 * W)) if n == "mu1" else abs(v)
+        rel = se[j] / ref if ref > 0 else np.inf
+        if not np.isfinite(rel) or rel > UNIDENTIFIED_REL:
+            out.append(
+                f"{n} is not identified by the channels given: its relative standard error "
+                f"is {100 * rel:.3g} %"
+                + (
+                    " (the log's amplitude may be too small to show the tire's nonlinearity)"
+                    if n == "mu1"
+                    else ""
+                )
+            )
+    w, V = np.linalg.eigh(Hn)
+    if w.max() > 0 and (w.min() <= 0 or w.max() / w.min() > SINGULAR_COND):
+        v = np.abs(V[:, 0])
+        names = [prob.fit[i] for i in np.flatnonzero(v > 0.3)]
+        msg = (
+            f"the Fisher information is near-singular (condition number "
+            f"{w.max() / max(w.min(), 1e-300):.3g}): the channels given do not separate "
+            f"{', '.join(names)}"
+        )
+        if not any(msg[:40] in o for o in out):
+            out.append(msg)
+    return out

@@ -1,0 +1,354 @@
+"""`qcar fit LOG [LOG ...]`: identify k1, k2, c2, mu1 from measured logs, to JSON."""
+
+from __future__ import annotations
+
+import math
+import time
+
+from .._errors import QcarInputError
+from ._common import add_output_args, add_vehicle_args, check_output_path, vehicle_from_args, warn
+
+FIT_DEFAULT = "k1,k2,c2,mu1"
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "fit",
+        help="identify k1, k2, c2, mu1 from measured logs (or stepped-sine data), to JSON",
+        description=(
+            "Fit the tire and suspension parameters to measurement logs (CSV or .npz; columns "
+            "t [s], z [m] and any of x1, x2, dx1, dx2, s [m], a1, a2 [m/s^2], tire_force [N]; "
+            "see FORMATS.md). Masses and g are known (--preset/--params/--m1...). Several logs "
+            "are one vehicle's and share the parameters; a CSV log names its vehicle in a "
+            "'# vehicle: NAME' comment (an .npz in a 'vehicle' string). Standard errors "
+            "include the noise of the measured z. With --stepped-sine, each FILE is a sweep "
+            "CSV of measured steady-state harmonics with a z0 column."
+        ),
+    )
+    p.add_argument("logs", nargs="+", metavar="LOG", help="measurement log(s)")
+    p.add_argument(
+        "--fit",
+        default=FIT_DEFAULT,
+        metavar="NAMES",
+        help=f"parameters to fit, comma-separated (default {FIT_DEFAULT})",
+    )
+    p.add_argument(
+        "--init",
+        default=None,
+        metavar="k1=..,mu1=..",
+        help="start values of fitted parameters (default: the vehicle's values)",
+    )
+    p.add_argument(
+        "--optimizer",
+        choices=("lm", "adam", "gn"),
+        default="lm",
+        help="lm: Levenberg-Marquardt (default); adam: optax Adam with a warm-up/"
+        "cosine schedule; gn: optimistix Gauss-Newton",
+    )
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="iteration limit (default 100 for lm/gn, 2000 for adam)",
+    )
+    p.add_argument(
+        "--plot",
+        metavar="FILE.png",
+        default=None,
+        help="draw measured against fitted channels and the residuals",
+    )
+    p.add_argument(
+        "--ignore", default="", metavar="COLS", help="comma-separated log columns to skip"
+    )
+    p.add_argument(
+        "--road",
+        default=None,
+        metavar="SPEC",
+        help="known analytic ground input (e.g. chirp:z0=0.005,f0=0.5,f1=20,"
+        "duration=20) used instead of the logs' z column",
+    )
+    p.add_argument(
+        "--noise",
+        default=None,
+        metavar="CH=SIGMA,..",
+        help="noise standard deviations (SI units) of z and channels, e.g. "
+        "z=5e-5,a1=0.2 (default: estimated from the data)",
+    )
+    p.add_argument(
+        "--fit-initial-state",
+        action="store_true",
+        help="also fit each log's initial state (default: at rest in equilibrium)",
+    )
+    p.add_argument(
+        "--fit-offsets", action="store_true", help="also fit a constant offset per log and channel"
+    )
+    p.add_argument(
+        "--no-z-noise",
+        action="store_true",
+        help="standard errors from measurement noise only (ignore the noise of z)",
+    )
+    p.add_argument(
+        "--same-vehicle",
+        action="store_true",
+        help="fit logs that name different vehicles as one vehicle",
+    )
+    p.add_argument(
+        "--fleet",
+        action="store_true",
+        help="fit each named vehicle's logs separately, all in one batched call",
+    )
+    p.add_argument(
+        "--substeps",
+        type=int,
+        default=None,
+        help="RK4 steps per sample interval (default: from the wheel-hop frequency)",
+    )
+    p.add_argument(
+        "--integrator",
+        choices=("rk4", "diffrax"),
+        default="rk4",
+        help="model integration: lean RK4 scan (default) or diffrax.diffeqsolve",
+    )
+    p.add_argument(
+        "--checkpoint",
+        metavar="FILE.npz",
+        default=None,
+        help="save the iterate to FILE as the fit goes (atomic)",
+    )
+    p.add_argument("--resume", action="store_true", help="resume from --checkpoint FILE")
+    p.add_argument(
+        "--stepped-sine",
+        action="store_true",
+        help="the files are stepped-sine sweep CSVs (omega, z0, x1_/x2_ harmonics)",
+    )
+    p.add_argument(
+        "--method",
+        choices=("asymptotic", "exact"),
+        default="asymptotic",
+        help="stepped-sine model: closed form (default) or exact periodic orbit",
+    )
+    add_vehicle_args(p)
+    add_output_args(p)
+    p.set_defaults(func=run)
+
+
+def parse_assignments(text: str | None, what: str) -> dict[str, float]:
+    """'a=1,b=2' -> {'a': 1.0, 'b': 2.0} (QcarInputError naming the bad item)."""
+    out: dict[str, float] = {}
+    if not text:
+        return out
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        k, eq, v = item.partition("=")
+        k = k.strip()
+        if not eq or not k:
+            raise QcarInputError(f"{what} {text!r}: {item!r} is not name=value")
+        try:
+            x = float(v)
+        except ValueError:
+            raise QcarInputError(f"{what} {text!r}: {k}={v.strip()!r} is not a number") from None
+        if not math.isfinite(x):
+            raise QcarInputError(f"{what} {text!r}: {k}={v.strip()} is not finite")
+        if k in out:
+            raise QcarInputError(f"{what} {text!r}: {k} given twice")
+        out[k] = x
+    return out
+
+
+def run(args) -> None:
+    from .._fit import FIT_NAMES, _parse_fit
+    from .._io import write_json
+
+    t0 = time.perf_counter()
+    check_output_path(args.out)
+    for path in (args.plot, args.checkpoint):
+        if path:
+            check_output_path(path)
+    if args.resume and not args.checkpoint:
+        raise QcarInputError("--resume needs --checkpoint FILE")
+    if args.steps is not None and args.steps < 1:
+        raise QcarInputError(f"--steps {args.steps} must be >= 1")
+    if args.substeps is not None and args.substeps < 1:
+        raise QcarInputError(f"--substeps {args.substeps} must be >= 1")
+    fit_names = _parse_fit(args.fit)
+    init = parse_assignments(args.init, "--init")
+    bad = [k for k in init if k not in fit_names]
+    if bad:
+        extra = [k for k in bad if k not in FIT_NAMES]
+        raise QcarInputError(
+            f"--init {', '.join(bad)}: "
+            + (
+                f"not a fittable parameter (fittable: {', '.join(FIT_NAMES)})"
+                if extra
+                else f"not in --fit {','.join(fit_names)} (set known values with --{bad[0]})"
+            )
+        )
+    car = vehicle_from_args(args)
+    noise = parse_assignments(args.noise, "--noise")
+    for k, v in noise.items():
+        if v < 0:
+            raise QcarInputError(f"--noise {k}={v:g} must be >= 0")
+
+    if args.stepped_sine:
+        from .._stepped_sine import fit_stepped_sine, read_stepped_sine
+
+        data = [read_stepped_sine(p, sigma=noise or None) for p in args.logs]
+        res = fit_stepped_sine(
+            car, data, fit=fit_names, init=init, method=args.method, steps=args.steps or 100
+        )
+        doc = res.to_json()
+        doc["seconds"] = time.perf_counter() - t0
+        for w in res.warnings:
+            warn(w)
+        write_json(args.out, doc)
+        return
+
+    from .._logs import read_log
+
+    ignore = [c.strip() for c in args.ignore.split(",") if c.strip()]
+    bad_noise = sorted(set(noise) - {"z", "x1", "x2", "dx1", "dx2", "s", "a1", "a2", "tire_force"})
+    if bad_noise:
+        raise QcarInputError(f"--noise: unknown channel(s) {', '.join(bad_noise)}")
+    logs = []
+    for path in args.logs:
+        lg0 = read_log(path, ignore=ignore)
+        sig = {k: v for k, v in noise.items() if k == "z" or k in lg0.channels}
+        logs.append(read_log(path, ignore=ignore, sigma=sig) if sig else lg0)
+    road = None
+    if args.road is not None:
+        from .._roads import parse_road
+
+        road = parse_road(args.road)
+
+    if args.fleet:
+        doc = _run_fleet(args, car, logs, fit_names, init, road)
+        doc["seconds"] = time.perf_counter() - t0
+        write_json(args.out, doc)
+        return
+
+    from .._fit import fit
+    from .._progress import Progress
+
+    optimizer = args.optimizer
+    if optimizer == "gn":
+        import optimistix as optx
+
+        optimizer = optx.GaussNewton(rtol=1e-10, atol=1e-12)
+    steps = args.steps
+    total = steps or (2000 if args.optimizer == "adam" else 100)
+    with Progress(total, "fit", quiet=args.quiet) as prog:
+
+        def cb(it, loss):
+            prog.update(max(it - prog.n, 0), info=f"loss {loss:.6g}")
+
+        res = fit(
+            car,
+            logs,
+            fit=fit_names,
+            init=init,
+            optimizer=optimizer,
+            steps=steps,
+            roads=[road] * len(logs) if road is not None else None,
+            fit_initial_state=args.fit_initial_state,
+            fit_offsets=args.fit_offsets,
+            substeps=args.substeps,
+            integrator=args.integrator,
+            z_noise=not args.no_z_noise,
+            same_vehicle=args.same_vehicle,
+            callback=cb,
+            checkpoint=args.checkpoint,
+            resume=args.resume,
+        )
+    doc = res.to_json()
+    doc["seconds"] = time.perf_counter() - t0
+    doc["logs"] = [lg.name for lg in logs]
+    vehicles = {lg.vehicle for lg in logs} - {None}
+    if vehicles:
+        doc["vehicle"] = sorted(vehicles)[0] if len(vehicles) == 1 else sorted(vehicles)
+    for w in res.warnings:
+        if not args.quiet:
+            warn(w)
+    write_json(args.out, doc)
+    if args.plot:
+        plot_fit(res, logs, args.plot)
+
+
+def _run_fleet(args, car, logs, fit_names, init, road) -> dict:
+    from .._fleet import fit_fleet
+
+    if args.optimizer != "lm":
+        raise QcarInputError("--fleet uses the Levenberg-Marquardt optimizer (--optimizer lm)")
+    if args.checkpoint or args.resume:
+        raise QcarInputError("--fleet does not support --checkpoint/--resume")
+    groups: dict[str, list] = {}
+    for lg in logs:
+        if lg.vehicle is None:
+            raise QcarInputError(
+                f"--fleet: log {lg.name!r} names no vehicle (add a '# vehicle: NAME' comment "
+                "line, or a 'vehicle' string in an .npz)"
+            )
+        groups.setdefault(lg.vehicle, []).append(lg)
+    names = list(groups)
+    results = fit_fleet(
+        car,
+        [groups[n] for n in names],
+        fit=fit_names,
+        init=init,
+        steps=args.steps or 100,
+        roads=[[road] * len(groups[n]) for n in names] if road is not None else None,
+        fit_initial_state=args.fit_initial_state,
+        fit_offsets=args.fit_offsets,
+        substeps=args.substeps,
+        z_noise=not args.no_z_noise,
+        names=names,
+    )
+    doc = {"fleet": {}}
+    for n, r in zip(names, results, strict=True):
+        d = r.to_json()
+        d["logs"] = [lg.name for lg in groups[n]]
+        doc["fleet"][n] = d
+        for w in r.warnings:
+            if not args.quiet:
+                warn(f"{n}: {w}")
+    return doc
+
+
+def plot_fit(res, logs, path: str) -> None:
+    """Measured vs fitted channels (left) and residuals (right), per log and channel."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from .._fit import fitted_channels
+    from .._io import save_figure
+    from .._logs import CHANNEL_UNITS
+
+    rows = [(k, i, c) for k, lg in enumerate(logs) for i, c in enumerate(lg.channels)][:12]
+    fig, axes = plt.subplots(
+        len(rows), 2, figsize=(11, 1.9 * len(rows) + 0.6), sharex="col", squeeze=False
+    )
+    models = {}
+    for row, (k, i, c) in enumerate(rows):
+        if k not in models:
+            models[k] = fitted_channels(res, k)
+        lg = logs[k]
+        t = np.asarray(lg.t)
+        y = np.asarray(lg.y[:, i])
+        m = models[k][:, i]
+        ax, axr = axes[row]
+        ax.plot(t, y, ".", ms=1.5, color="0.5", label="measured")
+        ax.plot(t, m, "-", lw=0.8, color="C0", label="fitted")
+        unit = CHANNEL_UNITS.get(c, "")
+        ax.set_ylabel(f"{c} [{unit}]" + (f"\n{k}" if len(logs) > 1 else ""), fontsize=8)
+        axr.plot(t, y - m, lw=0.5, color="C3")
+        axr.axhline(0, color="k", lw=0.5)
+        axr.set_ylabel(f"residual [{unit}]", fontsize=8)
+        if row == 0:
+            ax.legend(loc="upper right", fontsize=7)
+    axes[-1][0].set_xlabel("t [s]")
+    axes[-1][1].set_xlabel("t [s]")
+    fitted = ", ".join(f"{n} = {res.params[n]:.5g} ± {res.stderr[n]:.2g}" for n in res.fit)
+    fig.suptitle(f"qcar fit: {fitted}", fontsize=9)
+    save_figure(fig, path)
+    plt.close(fig)
