@@ -1,0 +1,605 @@
+"""Gradient-based suspension tuning on a random road, Pareto fronts, sensitivities.
+
+Problem. Choose the tuned parameters p (default k2, c2; any of k1, k2, c2, mu1)
+to minimise
+
+    J(p) = w C(p)/C0 + (1 - w) R(p)/R0,
+
+C = comfort (``rms_a2_wk`` with ``weighting="wk"``, else ``rms_a2``), R = road
+holding (``rms_tire_load``), C0, R0 their values at the initial design (the
+normalisation is held fixed), w = 1 for ``"comfort"``, 0 for
+``"road-holding"``, W for ``"weighted:W"``; subject to
+
+    rms_travel <= max_travel,  tension_fraction <= max_tension,  lo <= p <= hi.
+
+Metrics are the frequency-domain ones (`road_metrics`), differentiable.
+
+Method. Unknowns u: u = ln(p/p0) for k1, k2, c2 (positivity by
+reparametrisation), u = (mu1 - mu1_0)/mu_s for mu1 (mu_s = k1^2/(4 W), the
+equilibrium limit). Constraints in the scaled form g(u) <= 0: ln(value/limit)
+for the metrics, (u - u_hi)/span and (u_lo - u)/span for the bounds.
+
+1. Augmented Lagrangian (Powell-Hestenes-Rockafellar): ``outer`` multiplier
+   updates lambda <- max(0, lambda + rho g), each after ``inner`` steps of any
+   `optax.GradientTransformation` (default Adam, lr 0.05) on
+   L = J + sum(max(0, lambda + rho g)^2 - lambda^2) / (2 rho). One jitted
+   `lax.scan`.
+2. Newton polish of the KKT system on the active set the AL found (lambda_i +
+   rho g_i > 0): F(u, lambda) = [grad J + sum_a lambda_a grad g_a; g_a (active);
+   lambda_i (inactive)] = 0, to rounding, so active constraints hold exactly.
+   The polished point is kept only if it is feasible, has lambda >= 0 and a small
+   residual; otherwise the AL point is returned (``converged`` False).
+3. Sensitivities of the optimum to the vehicle parameters theta (the ones not
+   tuned) by the implicit function theorem on F(u*, lambda*; theta) = 0:
+   d(u*, lambda*)/d theta = -(dF/d(u, lambda))^-1 dF/d theta (`sensitivities`).
+
+The Pareto front (`pareto_front`) vmaps the whole solve over w: one compiled call.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ._errors import QcarInputError
+from ._metrics import Metrics, road_metrics
+from ._params import PARAM_NAMES, QuarterCar, validate
+from ._spectral import METHODS, RoadSpectrum
+
+TUNABLE = ("k1", "k2", "c2", "mu1")
+_LOG = ("k1", "k2", "c2")
+CONSTRAINT_NAMES = ("rms_travel", "tension_fraction")
+DEFAULT_BOUND_FACTOR = 5.0
+
+
+def parse_objective(objective) -> float:
+    """``"comfort"`` -> 1, ``"road-holding"`` -> 0, ``"weighted:W"`` -> W in [0, 1]."""
+    if isinstance(objective, (int, float)) and not isinstance(objective, bool):
+        w = float(objective)
+    elif objective == "comfort":
+        return 1.0
+    elif objective in ("road-holding", "road_holding"):
+        return 0.0
+    elif isinstance(objective, str) and objective.startswith("weighted:"):
+        txt = objective.partition(":")[2]
+        try:
+            w = float(txt)
+        except ValueError:
+            raise QcarInputError(
+                f"objective {objective!r}: weight {txt!r} is not a number"
+            ) from None
+    else:
+        raise QcarInputError(
+            f"unknown objective {objective!r}; use comfort, road-holding or weighted:W "
+            "(W in [0, 1]: weight of comfort)"
+        )
+    if not (math.isfinite(w) and 0.0 <= w <= 1.0):
+        raise QcarInputError(f"objective weight W = {w!r} must be in [0, 1]")
+    return w
+
+
+class TuningResult(eqx.Module):
+    """Result of `tune` (fields batched along a leading axis for `pareto_front`).
+
+    ``names``: tuned parameter names (static). ``values``: their optimal values
+    (SI, in ``names`` order). ``car``: the tuned `QuarterCar`. ``metrics``: its
+    frequency-domain `Metrics` (nonlinear, Wk included). ``objective``: J.
+    ``constraint_names`` (static), ``constraint_values`` / ``constraint_limits``:
+    the metric constraints; ``satisfied``: value <= limit (1e-9 relative slack).
+    ``multipliers``: Lagrange multipliers of all scaled constraints (metric
+    constraints, then upper bounds, then lower bounds). ``active``: which were
+    active. ``kkt_residual``: max |F| after the polish. ``converged``: the
+    polish succeeded. ``weight``: w.
+    """
+
+    names: tuple = eqx.field(static=True)
+    constraint_names: tuple = eqx.field(static=True)
+    values: jnp.ndarray
+    car: QuarterCar
+    metrics: Metrics
+    objective: jnp.ndarray
+    constraint_values: jnp.ndarray
+    constraint_limits: jnp.ndarray
+    satisfied: jnp.ndarray
+    multipliers: jnp.ndarray
+    active: jnp.ndarray
+    kkt_residual: jnp.ndarray
+    converged: jnp.ndarray
+    weight: jnp.ndarray
+    u: jnp.ndarray
+
+    def params(self) -> dict[str, float]:
+        """All seven parameters of the tuned car (unbatched)."""
+        return self.car.to_dict()
+
+
+class _Problem(eqx.Module):
+    """Everything that defines the optimisation except the weight (a PyTree)."""
+
+    names: tuple = eqx.field(static=True)
+    constraint_names: tuple = eqx.field(static=True)
+    comfort: str = eqx.field(static=True)
+    method: str = eqx.field(static=True)
+    nonlinear: bool = eqx.field(static=True)
+    nodes: int = eqx.field(static=True)
+    skew_nodes: int = eqx.field(static=True)
+    car0: QuarterCar
+    spectrum: RoadSpectrum
+    p0: jnp.ndarray
+    mu_scale: jnp.ndarray
+    u_lo: jnp.ndarray
+    u_hi: jnp.ndarray
+    limits: jnp.ndarray
+    scales: jnp.ndarray  # (C0, R0)
+
+    @property
+    def need_skew(self) -> bool:
+        return self.nonlinear and "tension_fraction" in self.constraint_names
+
+    def params_of(self, u):
+        out = []
+        for i, n in enumerate(self.names):
+            if n in _LOG:
+                out.append(self.p0[i] * jnp.exp(u[i]))
+            else:
+                out.append(self.p0[i] + self.mu_scale * u[i])
+        return jnp.stack(out)
+
+    def car_of(self, u, theta=None):
+        base = self.car0 if theta is None else theta
+        p = self.params_of(u)
+        return base.replace(**{n: p[i] for i, n in enumerate(self.names)})
+
+    def metrics_of(self, u, theta=None, *, full=False):
+        car = self.car_of(u, theta)
+        if full:
+            return road_metrics(
+                car,
+                self.spectrum,
+                method=self.method,
+                nonlinear=self.nonlinear,
+                wk=True,
+                nodes=self.nodes,
+                skew_nodes=self.skew_nodes,
+            )
+        return road_metrics(
+            car,
+            self.spectrum,
+            method=self.method,
+            nonlinear=self.need_skew,
+            wk=self.comfort == "rms_a2_wk",
+            nodes=self.nodes,
+            skew_nodes=self.skew_nodes,
+        )
+
+    def parts(self, u, w, theta=None):
+        """(J, g) at u: objective and scaled constraints (metric, upper, lower)."""
+        m = self.metrics_of(u, theta)
+        J = w * m[self.comfort] / self.scales[0] + (1 - w) * m.rms_tire_load / self.scales[1]
+        gm = [
+            jnp.log(jnp.maximum(m[c], 1e-300) / self.limits[i])
+            for i, c in enumerate(self.constraint_names)
+        ]
+        span = self.u_hi - self.u_lo
+        g = jnp.concatenate(
+            [jnp.stack(gm) if gm else jnp.zeros(0), (u - self.u_hi) / span, (self.u_lo - u) / span]
+        )
+        return J, g
+
+
+def _kkt(problem, z, w, active, theta=None):
+    n = len(problem.names)
+    u, lam = z[:n], z[n:]
+
+    def lag(u):
+        J, g = problem.parts(u, w, theta)
+        return J + jnp.sum(jnp.where(active, lam, 0.0) * g)
+
+    gl = jax.grad(lag)(u)
+    _, g = problem.parts(u, w, theta)
+    return jnp.concatenate([gl, jnp.where(active, g, lam)])
+
+
+@eqx.filter_jit
+def _solve(problem: _Problem, w, optimizer, inner: int, outer: int, rho, newton: int):
+    n = len(problem.names)
+    u0 = jnp.zeros(n)
+    _, g0 = problem.parts(u0, w)
+    m = g0.shape[0]
+
+    def aug(u, lam):
+        J, g = problem.parts(u, w)
+        return J + jnp.sum(jnp.maximum(0.0, lam + rho * g) ** 2 - lam**2) / (2 * rho)
+
+    grad_aug = jax.grad(aug)
+
+    def inner_step(carry, _):
+        u, state, lam = carry
+        gr = grad_aug(u, lam)
+        upd, state = optimizer.update(gr, state, u)
+        u = optax.apply_updates(u, upd)
+        # stay inside the box (+5 %): the bounds are enforced by the multipliers
+        span = problem.u_hi - problem.u_lo
+        u = jnp.clip(u, problem.u_lo - 0.05 * span, problem.u_hi + 0.05 * span)
+        return (u, state, lam), None
+
+    def outer_step(carry, _):
+        u, state, lam = carry
+        (u, state, lam), _ = jax.lax.scan(inner_step, (u, state, lam), None, length=inner)
+        _, g = problem.parts(u, w)
+        lam = jnp.maximum(0.0, lam + rho * g)
+        return (u, state, lam), None
+
+    (u_al, _, lam_al), _ = jax.lax.scan(
+        outer_step, (u0, optimizer.init(u0), jnp.zeros(m)), None, length=outer
+    )
+    _, g_al = problem.parts(u_al, w)
+    active = lam_al + rho * g_al > 0
+
+    z = jnp.concatenate([u_al, jnp.where(active, lam_al, 0.0)])
+    F = lambda z: _kkt(problem, z, w, active)
+
+    def newton_step(z, _):
+        Fz = F(z)
+        Jz = jax.jacfwd(F)(z)
+        dz = jnp.linalg.solve(Jz, -Fz)
+        dz = jnp.where(jnp.all(jnp.isfinite(dz)), dz, 0.0)
+        # damp wild steps (the AL point is close to the KKT point)
+        scale = jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.max(jnp.abs(dz[:n])), 1e-300))
+        return z + scale * dz, None
+
+    z, _ = jax.lax.scan(newton_step, z, None, length=newton)
+    res = jnp.max(jnp.abs(F(z)))
+    u_n, lam_n = z[:n], z[n:]
+    J_n, g_n = problem.parts(u_n, w)
+    J_al, _ = problem.parts(u_al, w)
+    ok = (
+        jnp.all(jnp.isfinite(z))
+        & (res < 1e-7)
+        & jnp.all(g_n <= 1e-9)
+        & jnp.all(jnp.where(active, lam_n, 0.0) >= -1e-12)
+        & (J_n <= J_al + 1e-6 * jnp.abs(J_al) + 1e-12)
+    )
+    u = jnp.where(ok, u_n, u_al)
+    lam = jnp.where(ok, jnp.where(active, lam_n, 0.0), lam_al)
+    J, _ = problem.parts(u, w)
+    car = problem.car_of(u)
+    met = problem.metrics_of(u, full=True)
+    nc = len(problem.constraint_names)
+    cv = jnp.stack([met[c] for c in problem.constraint_names]) if nc else jnp.zeros(0)
+    return TuningResult(
+        names=problem.names,
+        constraint_names=problem.constraint_names,
+        values=problem.params_of(u),
+        car=car,
+        metrics=met,
+        objective=J,
+        constraint_values=cv,
+        constraint_limits=problem.limits,
+        satisfied=cv <= problem.limits * (1 + 1e-9),
+        multipliers=lam,
+        active=active,
+        kkt_residual=res,
+        converged=ok,
+        weight=jnp.asarray(w, dtype=float),
+        u=u,
+    )
+
+
+_DEFAULT_OPTIMIZER = None
+
+
+def default_optimizer() -> optax.GradientTransformation:
+    """Adam with learning rate 0.05 (on log-parameters); one shared instance, so
+    repeated calls reuse the compiled solver."""
+    global _DEFAULT_OPTIMIZER
+    if _DEFAULT_OPTIMIZER is None:
+        _DEFAULT_OPTIMIZER = optax.adam(0.05)
+    return _DEFAULT_OPTIMIZER
+
+
+@eqx.filter_jit
+def _metrics_jit(car, spectrum, method, wk, nodes):
+    return road_metrics(car, spectrum, method=method, nonlinear=False, wk=wk, nodes=nodes)
+
+
+def make_problem(
+    car: QuarterCar,
+    spectrum: RoadSpectrum,
+    *,
+    weighting: str = "wk",
+    tune: Sequence[str] = ("k2", "c2"),
+    max_travel: float | None = None,
+    max_tension: float | None = None,
+    bounds: Mapping[str, tuple[float, float]] | None = None,
+    method: str = "band",
+    nonlinear: bool = True,
+    scales: tuple[float, float] | None = None,
+    nodes: int = 256,
+    skew_nodes: int = 96,
+) -> _Problem:
+    """Check the inputs (host side, `QcarInputError`) and build the problem."""
+    validate(car)
+    if weighting not in ("wk", "none"):
+        raise QcarInputError(f"unknown weighting {weighting!r}; use wk or none")
+    if method not in METHODS:
+        raise QcarInputError(f"unknown method {method!r}; use {' or '.join(METHODS)}")
+    names = tuple(tune)
+    if not names:
+        raise QcarInputError("nothing to tune: give at least one of " + ", ".join(TUNABLE))
+    bad = [n for n in names if n not in TUNABLE]
+    if bad:
+        raise QcarInputError(
+            f"cannot tune {', '.join(map(repr, bad))}; tunable parameters: {', '.join(TUNABLE)}"
+        )
+    if len(set(names)) != len(names):
+        raise QcarInputError(f"tuned parameters repeated in {','.join(names)}")
+    d = car.to_dict()
+    mu_scale = d["k1"] ** 2 / (4 * (d["m1"] + d["m2"]) * d["g"])
+    bounds = dict(bounds or {})
+    unknown = sorted(set(bounds) - set(names))
+    if unknown:
+        raise QcarInputError(
+            f"bounds given for {', '.join(unknown)}, which is not tuned (--tune {','.join(names)})"
+        )
+    p0, lo_u, hi_u = [], [], []
+    for n in names:
+        x = d[n]
+        if n in _LOG:
+            lo, hi = bounds.get(n, (x / DEFAULT_BOUND_FACTOR, x * DEFAULT_BOUND_FACTOR))
+        else:
+            lo, hi = bounds.get(n, (-mu_scale, 0.9 * mu_scale))
+        lo, hi = float(lo), float(hi)
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise QcarInputError(f"bounds for {n}: need finite lo < hi, got [{lo:g}, {hi:g}]")
+        if n in _LOG and lo <= 0:
+            raise QcarInputError(f"bounds for {n}: lower bound {lo:g} must be positive")
+        if n == "mu1" and hi >= mu_scale:
+            raise QcarInputError(
+                f"bounds for mu1: upper bound {hi:g} must be below k1^2/(4 (m1+m2) g) = "
+                f"{mu_scale:.6g} (no static equilibrium beyond)"
+            )
+        if not (lo <= x <= hi):
+            raise QcarInputError(
+                f"the start {n} = {x:g} is outside its bounds [{lo:g}, {hi:g}]; move the "
+                f"start (--{n}) or the bounds"
+            )
+        p0.append(x)
+        if n in _LOG:
+            lo_u.append(math.log(lo / x))
+            hi_u.append(math.log(hi / x))
+        else:
+            lo_u.append((lo - x) / mu_scale)
+            hi_u.append((hi - x) / mu_scale)
+    cnames, limits = [], []
+    for cname, lim in (("rms_travel", max_travel), ("tension_fraction", max_tension)):
+        if lim is None:
+            continue
+        lim = float(lim)
+        if not (math.isfinite(lim) and lim > 0):
+            raise QcarInputError(f"limit on {cname} = {lim!r} must be positive and finite")
+        if cname == "tension_fraction" and lim >= 1:
+            raise QcarInputError(f"limit on tension_fraction = {lim!r} must be below 1")
+        cnames.append(cname)
+        limits.append(lim)
+    comfort = "rms_a2_wk" if weighting == "wk" else "rms_a2"
+    if scales is None:
+        m0 = _metrics_jit(car, spectrum, method, comfort == "rms_a2_wk", nodes)
+        scales = (float(m0[comfort]), float(m0.rms_tire_load))
+    return _Problem(
+        names=names,
+        constraint_names=tuple(cnames),
+        comfort=comfort,
+        method=method,
+        nonlinear=bool(nonlinear),
+        nodes=int(nodes),
+        skew_nodes=int(skew_nodes),
+        car0=car,
+        spectrum=spectrum,
+        p0=jnp.asarray(p0, dtype=float),
+        mu_scale=jnp.asarray(mu_scale, dtype=float),
+        u_lo=jnp.asarray(lo_u, dtype=float),
+        u_hi=jnp.asarray(hi_u, dtype=float),
+        limits=jnp.asarray(limits, dtype=float),
+        scales=jnp.asarray(scales, dtype=float),
+    )
+
+
+def tune(
+    car: QuarterCar,
+    spectrum: RoadSpectrum,
+    *,
+    objective="comfort",
+    weighting: str = "wk",
+    tune: Sequence[str] = ("k2", "c2"),
+    max_travel: float | None = None,
+    max_tension: float | None = None,
+    bounds: Mapping[str, tuple[float, float]] | None = None,
+    optimizer: optax.GradientTransformation | None = None,
+    method: str = "band",
+    nonlinear: bool = True,
+    inner: int = 60,
+    outer: int = 12,
+    rho: float = 20.0,
+    newton: int = 8,
+    scales: tuple[float, float] | None = None,
+    nodes: int = 256,
+    skew_nodes: int = 96,
+    throw: bool = True,
+) -> TuningResult:
+    """Tune ``car`` for ``spectrum`` (see the module docstring).
+
+    Args:
+        car: initial design (the start of the search; also fixes the
+            normalisation C0, R0 unless ``scales`` is given).
+        spectrum: road spectrum (`RoadSpectrum.iso8608`).
+        objective: ``"comfort"``, ``"road-holding"``, ``"weighted:W"`` or a number W.
+        weighting: ``"wk"`` (ISO 2631-1 Wk comfort) or ``"none"`` (raw rms_a2).
+        tune: tuned parameter names among k1, k2, c2, mu1.
+        max_travel: limit on rms_travel [m]; max_tension: limit on tension_fraction.
+        bounds: {name: (lo, hi)} in SI units (default: [p/5, 5 p] for stiffness
+            and damping, [-k1^2/(4W), 0.9 k1^2/(4W)] for mu1).
+        optimizer: any `optax.GradientTransformation` (default Adam(0.05)).
+        method: ``"band"`` (ISO band) or ``"white"`` (white road velocity, exact).
+        nonlinear: second-order (mu1) corrections in the tension fraction.
+        inner, outer, rho, newton: augmented-Lagrangian and polish settings.
+        throw: raise `QcarInputError` naming any constraint that cannot be met.
+    """
+    problem = make_problem(
+        car,
+        spectrum,
+        weighting=weighting,
+        tune=tune,
+        max_travel=max_travel,
+        max_tension=max_tension,
+        bounds=bounds,
+        method=method,
+        nonlinear=nonlinear,
+        scales=scales,
+        nodes=nodes,
+        skew_nodes=skew_nodes,
+    )
+    w = jnp.asarray(parse_objective(objective), dtype=float)
+    res = _solve(
+        problem,
+        w,
+        optimizer or default_optimizer(),
+        int(inner),
+        int(outer),
+        float(rho),
+        int(newton),
+    )
+    if throw:
+        raise_if_infeasible(res, problem)
+    return res
+
+
+def raise_if_infeasible(res: TuningResult, problem: _Problem) -> None:
+    """Raise `QcarInputError` naming each metric constraint the optimum violates."""
+    sat = np.asarray(res.satisfied)
+    if sat.size and not np.all(sat):
+        vals = np.asarray(res.constraint_values)
+        lims = np.asarray(res.constraint_limits)
+        bd = ", ".join(
+            f"{n} in [{_bound(problem, i, 'lo'):.4g}, {_bound(problem, i, 'hi'):.4g}]"
+            for i, n in enumerate(problem.names)
+        )
+        what = "; ".join(
+            f"{c} <= {lims[i]:.4g} (best reached {vals[i]:.4g})"
+            for i, c in enumerate(res.constraint_names)
+            if not sat[i]
+        )
+        raise QcarInputError(
+            f"infeasible constraint(s): {what}, tuning {','.join(problem.names)} within {bd}; "
+            "relax the limit or widen the bounds"
+        )
+
+
+def _bound(problem, i, which):
+    u = float((problem.u_lo if which == "lo" else problem.u_hi)[i])
+    n = problem.names[i]
+    p0 = float(problem.p0[i])
+    return p0 * math.exp(u) if n in _LOG else p0 + float(problem.mu_scale) * u
+
+
+def pareto_front(
+    car: QuarterCar,
+    spectrum: RoadSpectrum,
+    weights,
+    *,
+    weighting: str = "wk",
+    tune: Sequence[str] = ("k2", "c2"),
+    max_travel: float | None = None,
+    max_tension: float | None = None,
+    bounds: Mapping[str, tuple[float, float]] | None = None,
+    optimizer: optax.GradientTransformation | None = None,
+    method: str = "band",
+    nonlinear: bool = True,
+    inner: int = 60,
+    outer: int = 12,
+    rho: float = 20.0,
+    newton: int = 8,
+    scales: tuple[float, float] | None = None,
+    nodes: int = 256,
+    skew_nodes: int = 96,
+) -> TuningResult:
+    """Comfort/road-holding Pareto front: `tune` for each comfort weight in
+    ``weights`` (in [0, 1]) in one vmapped, jitted call. Returns a batched
+    `TuningResult` (check ``satisfied`` and ``converged`` per point)."""
+    problem = make_problem(
+        car,
+        spectrum,
+        weighting=weighting,
+        tune=tune,
+        max_travel=max_travel,
+        max_tension=max_tension,
+        bounds=bounds,
+        method=method,
+        nonlinear=nonlinear,
+        scales=scales,
+        nodes=nodes,
+        skew_nodes=skew_nodes,
+    )
+    w = np.asarray(weights, dtype=float)
+    if w.ndim != 1 or not np.all((w >= 0) & (w <= 1)):
+        raise QcarInputError("Pareto weights must be a 1-D list of numbers in [0, 1]")
+    return _pareto(
+        problem,
+        jnp.asarray(w),
+        optimizer or default_optimizer(),
+        int(inner),
+        int(outer),
+        float(rho),
+        int(newton),
+    )
+
+
+@eqx.filter_jit
+def _pareto(problem, w, optimizer, inner, outer, rho, newton):
+    return jax.vmap(lambda wi: _solve(problem, wi, optimizer, inner, outer, rho, newton))(w)
+
+
+def sensitivities(
+    res: TuningResult, problem: _Problem, *, wrt: Sequence[str] | None = None
+) -> dict[str, dict[str, float]]:
+    """d(optimal tuned value)/d(vehicle parameter) by the implicit function theorem.
+
+    Differentiates the KKT conditions on the active set at the optimum (the
+    normalisation C0, R0, bounds and the start are held fixed). ``wrt``:
+    vehicle parameters (default: every one of m1 m2 k1 k2 c2 mu1 g not tuned).
+    Returns {tuned name: {vehicle parameter: derivative (SI units)}}.
+    """
+    wrt = [n for n in (wrt or PARAM_NAMES) if n not in problem.names]
+    return _sens(res, problem, tuple(wrt))
+
+
+@eqx.filter_jit
+def _sens_jit(problem, u, lam, w, active, wrt):
+    n = len(problem.names)
+    z = jnp.concatenate([u, lam])
+    theta0 = jnp.stack([getattr(problem.car0, k) for k in wrt])
+
+    def F(z, th):
+        car = problem.car0.replace(**{k: th[i] for i, k in enumerate(wrt)})
+        return _kkt(problem, z, w, active, theta=car)
+
+    Jz = jax.jacfwd(F, argnums=0)(z, theta0)
+    Jt = jax.jacfwd(F, argnums=1)(z, theta0)
+    dz = -jnp.linalg.solve(Jz, Jt)
+    du = dz[:n]
+    # chain rule to the physical parameters
+    dp_du = jax.jacfwd(problem.params_of)(u)
+    return dp_du @ du
+
+
+def _sens(res, problem, wrt):
+    if not wrt:
+        return {n: {} for n in problem.names}
+    dp = np.asarray(_sens_jit(problem, res.u, res.multipliers, res.weight, res.active, wrt))
+    return {n: {k: float(dp[i, j]) for j, k in enumerate(wrt)} for i, n in enumerate(problem.names)}
