@@ -659,7 +659,8 @@ def build_problem(
         car=car,
         ref=jnp.asarray([float(getattr(car, n)) for n in fit]),
         mu_scale=jnp.asarray(k1**2 / (4 * W)),
-        logs=tuple(logs),
+        # names are static: stripped so that logs of one shape share compiled code
+        logs=tuple(dataclasses.replace(lg, name="", vehicle=None) for lg in logs),
         roads=tuple(roads),
         n_valid=tuple(jnp.asarray(int(np.sum(np.asarray(lg.weight) > 0))) for lg in logs),
         cutoff=tuple(jnp.asarray(lg.n_samples) for lg in logs),
@@ -903,7 +904,16 @@ def fit(
             "errors assume a good fit"
         )
     return _make_result(
-        u, prob, r, unc, converged, total_it, time.perf_counter() - t_start, warnings, name
+        u,
+        prob,
+        r,
+        unc,
+        converged,
+        total_it,
+        time.perf_counter() - t_start,
+        warnings,
+        name,
+        [lg.name for lg in logs],
     )
 
 
@@ -1059,7 +1069,10 @@ def _load_checkpoint(path, fit, logs):
 # ---------------------------------------------------------------------------
 
 
-def _make_result(u, prob, r, unc, converged, iterations, seconds, warnings, name) -> FitResult:
+def _make_result(
+    u, prob, r, unc, converged, iterations, seconds, warnings, name, log_names=None
+) -> FitResult:
+    log_names = log_names or [f"log{k}" for k in range(len(prob.logs))]
     car, per = prob.unpack(jnp.asarray(u))
     fit = prob.fit
     cov = np.asarray(unc["cov"])
@@ -1077,7 +1090,7 @@ def _make_result(u, prob, r, unc, converged, iterations, seconds, warnings, name
     rms_res = {c: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for c, v in rms.items()}
     nuisance = {}
     for k, (lg, (dy0, off)) in enumerate(zip(prob.logs, per, strict=True)):
-        key = lg.name or f"log{k}"
+        key = log_names[k] or f"log{k}"
         ent = {}
         if prob.fit_initial_state:
             ent["initial_state"] = dict(
@@ -1088,7 +1101,7 @@ def _make_result(u, prob, r, unc, converged, iterations, seconds, warnings, name
         if ent:
             nuisance[key] = ent
     noise = {
-        (lg.name or f"log{k}"): {"z": float(lg.sigma_z)}
+        (log_names[k] or f"log{k}"): {"z": float(lg.sigma_z)}
         | dict(zip(lg.channels, np.asarray(lg.sigma).tolist(), strict=True))
         for k, lg in enumerate(prob.logs)
     }

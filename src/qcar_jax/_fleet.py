@@ -186,10 +186,16 @@ def fit_fleet(
         if not conv:
             warnings.append(f"the optimizer did not converge in {steps} steps")
         res = _make_result(
-            u, prob, r, unc, conv, int(st.iteration[i]), seconds, warnings, "lm (fleet)"
+            u,
+            prob,
+            r,
+            unc,
+            conv,
+            int(st.iteration[i]),
+            seconds,
+            warnings,
+            "lm (fleet)",
+            [lg.name for lg in per_vehicle[i]],
         )
-        noise = {
-            (per_vehicle[i][j].name or f"log{j}"): val for j, val in enumerate(res.noise.values())
-        }
-        results.append(dataclasses.replace(res, noise=noise))
+        results.append(res)
     return results
