@@ -97,8 +97,19 @@ class RoadSpectrum(eqx.Module):
         """The spectrum a sum-of-sinusoids `ISO8608` realisation samples (same
         class, speed and band edges)."""
         n = np.asarray(road.n, dtype=float)
-        dn = (n[-1] - n[0]) / max(len(n) - 1, 1) if len(n) > 1 else 2 * n[0]
-        return cls(gd0=road.gd0, speed=road.speed, n_min=n[0] - dn / 2, n_max=n[-1] + dn / 2)
+        if n.ndim != 1 or len(n) < 2 or not np.all(np.diff(n) > 0):
+            raise QcarInputError("ISO8608 road: need at least two increasing line frequencies")
+        r = n[1:] / n[:-1]
+        d = np.diff(n)
+        if np.allclose(r, r[0], rtol=1e-9, atol=0):  # log-spaced sub-bands, geometric centres
+            lo, hi = n[0] / np.sqrt(r[0]), n[-1] * np.sqrt(r[0])
+        elif np.allclose(d, d[0], rtol=1e-9, atol=0):  # evenly spaced, midpoints
+            lo, hi = n[0] - d[0] / 2, n[-1] + d[0] / 2
+        else:
+            raise QcarInputError(
+                "ISO8608 road: line frequencies are neither log- nor evenly spaced"
+            )
+        return cls(gd0=road.gd0, speed=road.speed, n_min=lo, n_max=hi)
 
     def white_velocity_intensity(self):
         """W = 2 pi^2 Gd(n0) n0^2 v [m^2/s]: two-sided PSD of the road velocity."""
