@@ -19,14 +19,16 @@ reparametrisation), u = (mu1 - mu1_0)/mu_s for mu1 (mu_s = k1^2/(4 W), the
 equilibrium limit). Constraints in the scaled form g(u) <= 0: ln(value/limit)
 for the metrics, (u - u_hi)/span and (u_lo - u)/span for the bounds.
 
-1. Augmented Lagrangian (Powell-Hestenes-Rockafellar): ``outer`` multiplier
-   updates lambda <- max(0, lambda + rho g), each after ``inner`` steps of any
-   `optax.GradientTransformation` (default Adam, lr 0.05) on
-   L = J + sum(max(0, lambda + rho g)^2 - lambda^2) / (2 rho). One jitted
-   `lax.scan`.
+1. Augmented Lagrangian (Powell-Hestenes-Rockafellar) for the metric
+   constraints: ``outer`` multiplier updates lambda <- max(0, lambda + rho g),
+   each after ``inner`` steps of any `optax.GradientTransformation` (default
+   Adam, lr 0.05) on L = J + sum(max(0, lambda + rho g)^2 - lambda^2) / (2 rho),
+   each step projected onto the bounds (a box in u). One jitted `lax.scan`.
 2. Newton polish of the KKT system on the active set the AL found (lambda_i +
-   rho g_i > 0): F(u, lambda) = [grad J + sum_a lambda_a grad g_a; g_a (active);
-   lambda_i (inactive)] = 0, to rounding, so active constraints hold exactly.
+   rho g_i > 0 for metric constraints; a bound is active where the iterate sits on
+   it and the projected gradient points outward): F(u, lambda) = [grad J +
+   sum_a lambda_a grad g_a; g_a (active); lambda_i (inactive)] = 0, to rounding,
+   so active constraints hold exactly.
    The polished point is kept only if it is feasible, has lambda >= 0 and a small
    residual; otherwise the AL point is returned (``converged`` False).
 3. Sensitivities of the optimum to the vehicle parameters theta (the ones not
@@ -224,9 +226,8 @@ def _solve(problem: _Problem, w, optimizer, inner: int, outer: int, rho, newton:
         gr = grad_aug(u, lam)
         upd, state = optimizer.update(gr, state, u)
         u = optax.apply_updates(u, upd)
-        # stay inside the box (+5 %): the bounds are enforced by the multipliers
-        span = problem.u_hi - problem.u_lo
-        u = jnp.clip(u, problem.u_lo - 0.05 * span, problem.u_hi + 0.05 * span)
+        # bounds: exact projection onto the box (their AL multipliers stay 0)
+        u = jnp.clip(u, problem.u_lo, problem.u_hi)
         return (u, state, lam), None
 
     def outer_step(carry, _):
@@ -240,9 +241,18 @@ def _solve(problem: _Problem, w, optimizer, inner: int, outer: int, rho, newton:
         outer_step, (u0, optimizer.init(u0), jnp.zeros(m)), None, length=outer
     )
     _, g_al = problem.parts(u_al, w)
-    active = lam_al + rho * g_al > 0
+    nc = len(problem.constraint_names)
+    # metric constraints: the AL's own active set; bounds: at the bound with the
+    # projected gradient pushing outward (multiplier estimate from that gradient)
+    ga = grad_aug(u_al, lam_al)
+    span = problem.u_hi - problem.u_lo
+    tol = 1e-9 * span
+    at_hi = (u_al >= problem.u_hi - tol) & (ga < 0)
+    at_lo = (u_al <= problem.u_lo + tol) & (ga > 0)
+    active = jnp.concatenate([lam_al[:nc] + rho * g_al[:nc] > 0, at_hi, at_lo])
+    lam0 = jnp.concatenate([lam_al[:nc], jnp.abs(ga) * span, jnp.abs(ga) * span])
 
-    z = jnp.concatenate([u_al, jnp.where(active, lam_al, 0.0)])
+    z = jnp.concatenate([u_al, jnp.where(active, lam0, 0.0)])
     F = lambda z: _kkt(problem, z, w, active)
 
     def newton_step(z, _):
@@ -264,14 +274,13 @@ def _solve(problem: _Problem, w, optimizer, inner: int, outer: int, rho, newton:
         & (res < 1e-7)
         & jnp.all(g_n <= 1e-9)
         & jnp.all(jnp.where(active, lam_n, 0.0) >= -1e-12)
-        & (J_n <= J_al + 1e-6 * jnp.abs(J_al) + 1e-12)
+        & (J_n <= J_al + 1e-3 * jnp.abs(J_al) + 1e-12)  # AL point may be slightly infeasible
     )
     u = jnp.where(ok, u_n, u_al)
-    lam = jnp.where(ok, jnp.where(active, lam_n, 0.0), lam_al)
+    lam = jnp.where(ok, jnp.where(active, lam_n, 0.0), jnp.where(active, lam0, 0.0))
     J, _ = problem.parts(u, w)
     car = problem.car_of(u)
     met = problem.metrics_of(u, full=True)
-    nc = len(problem.constraint_names)
     cv = jnp.stack([met[c] for c in problem.constraint_names]) if nc else jnp.zeros(0)
     return TuningResult(
         names=problem.names,
