@@ -1,0 +1,118 @@
+"""`qcar tune` in-process: the FORMATS.md JSON contract, agreement with the library,
+validation by simulation, and bad input (one `error:` line, exit status 2)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from qcar_jax import QuarterCar
+from qcar_jax._metrics import METRIC_NAMES
+from qcar_jax._spectral import RoadSpectrum
+from qcar_jax._tuning import tune
+from qcar_jax.cli import main
+
+ROAD = "iso8608:class=C,speed=20,seed=2,components=300"
+
+
+@pytest.fixture(scope="module")
+def run_ok(tmp_path_factory):
+    d = tmp_path_factory.mktemp("tune")
+    out, png = d / "tune.json", d / "tune.png"
+    rc = main([
+        "tune", "--road", ROAD, "--objective", "weighted:0.6", "--max-travel", "0.011",
+        "--pareto", "5", "--validate-t1", "65", "--out", str(out), "--plot", str(png),
+        "--quiet",
+    ])  # fmt: skip
+    return rc, out, png
+
+
+def test_tune_json_contract(run_ok):
+    rc, out, png = run_ok
+    assert rc == 0
+    d = json.loads(out.read_text())
+    for k in ("initial", "optimum", "constraints", "validated", "pareto"):
+        assert k in d
+    for part in (d["initial"], d["optimum"]):
+        assert set(part["params"]) == {"m1", "m2", "k1", "k2", "c2", "mu1", "g"}
+        assert list(part["metrics"]) == list(METRIC_NAMES)
+    assert list(d["validated"]) == list(METRIC_NAMES)
+    c = d["constraints"]["rms_travel"]
+    assert c["limit"] == 0.011 and c["satisfied"] is True
+    assert c["value"] <= 0.011 * (1 + 1e-9)
+    assert c["value"] == pytest.approx(d["optimum"]["metrics"]["rms_travel"], rel=1e-12)
+    assert [p["weight"] for p in d["pareto"]] == pytest.approx([0, 0.25, 0.5, 0.75, 1.0])
+    for p in d["pareto"]:
+        assert set(p) >= {"weight", "params", "metrics"}
+        assert list(p["metrics"]) == list(METRIC_NAMES)
+    assert png.stat().st_size > 10_000
+
+
+def test_tune_cli_matches_library(run_ok):
+    """The CLI optimum equals the library's `tune` on the same inputs (float64)."""
+    _, out, _ = run_ok
+    d = json.loads(out.read_text())
+    car = QuarterCar.preset("passenger")
+    from qcar_jax._roads import parse_road
+
+    sp = RoadSpectrum.from_road(parse_road(ROAD))
+    res = tune(car, sp, objective="weighted:0.6", max_travel=0.011)
+    assert d["optimum"]["params"]["k2"] == pytest.approx(float(res.values[0]), rel=1e-9)
+    assert d["optimum"]["params"]["c2"] == pytest.approx(float(res.values[1]), rel=1e-9)
+    # the 0.6-weight tuning lies between the Pareto points of weights 0.5 and 0.75
+    p = d["pareto"]
+    c = d["optimum"]["metrics"]["rms_a2_wk"]
+    assert p[3]["metrics"]["rms_a2_wk"] <= c <= p[2]["metrics"]["rms_a2_wk"]
+
+
+def test_tune_validation_by_simulation(run_ok):
+    """The simulated metrics of the optimum agree with the frequency-domain ones
+    within 4 batch-means standard errors."""
+    _, out, _ = run_ok
+    d = json.loads(out.read_text())
+    v, se, m = d["validated"], d["validated_stderr"], d["optimum"]["metrics"]
+    for k in ("rms_a2", "rms_a2_wk", "rms_travel", "rms_tire_load", "rms_tire_load_rel"):
+        assert abs(v[k] - m[k]) < 4 * se[k] + 1e-12, k
+        assert se[k] < 0.05 * m[k]
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--road", "iso8608:class=Q,speed=20"], "unknown ISO 8608 road class 'Q'"),
+        (["--road", "iso8608:class=C,speed=0"], "speed=0 must be positive"),
+        (["--road", "iso8608:class=C,speed=-4"], "speed=-4 must be positive"),
+        (["--road", "harmonic:z0=0.01,omega=3"], "needs an ISO 8608 road"),
+        (["--max-travel", "0.002"], "infeasible constraint(s): rms_travel <= 0.002"),
+        (["--bounds", "k2=3e4:6e4"], "the start k2 = 20000 is outside its bounds"),
+        (["--bounds", "c2=10:1"], "need finite lo < hi"),
+        (["--tune", "k2,m2"], "cannot tune 'm2'"),
+        (["--objective", "weighted:1.2"], "must be in [0, 1]"),
+        (["--objective", "fast"], "unknown objective 'fast'"),
+        (["--max-travel", "-1"], "must be positive"),
+        (["--pareto", "1"], "--pareto 1"),
+        (["--mu1", "1e9"], "no static equilibrium"),
+    ],
+)
+def test_tune_bad_input(argv, needle, capsys, tmp_path):
+    out = tmp_path / "x.json"
+    rc = main(["tune", "--validate-t1", "0", "--out", str(out), *argv])
+    err = capsys.readouterr().err
+    assert rc == 2
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert needle in lines[0]
+    assert "Traceback" not in err
+    assert not out.exists()
+
+
+def test_tune_to_stdout(capsys):
+    rc = main(
+        ["tune", "--road", ROAD, "--tune", "c2", "--validate-t1", "0", "--quiet", "--out", "-"]
+    )
+    cap = capsys.readouterr()
+    assert rc == 0
+    d = json.loads(cap.out)
+    assert d["validated"] is None and d["pareto"] == []
+    assert d["optimum"]["params"]["k2"] == 20000.0
+    assert np.isfinite(d["optimum"]["params"]["c2"])
