@@ -35,6 +35,19 @@ from ._simulate import simulate as simulate
 # --- closed form (asymptotic, multiple scales) -----------------------------
 # --- exact periodic steady state and sweeps --------------------------------
 # --- tuning -----------------------------------------------------------------
+from ._metrics import METRIC_NAMES as METRIC_NAMES
+from ._metrics import Metrics as Metrics
+from ._metrics import road_metrics as road_metrics
+from ._metrics import simulated_metrics as simulated_metrics
+from ._metrics import white_noise_metrics as white_noise_metrics
+from ._spectral import ResponseStatistics as ResponseStatistics
+from ._spectral import RoadSpectrum as RoadSpectrum
+from ._spectral import response_statistics as response_statistics
+from ._tuning import TuningResult as TuningResult
+from ._tuning import pareto_front as pareto_front
+from ._tuning import sensitivities as sensitivities
+from ._tuning import tune as tune
+from ._weighting import wk_response as wk_response
 # --- fitting ----------------------------------------------------------------
 from ._fit import FitResult as FitResult
 from ._fit import fit as fit
