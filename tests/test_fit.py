@@ -93,7 +93,7 @@ def test_noisy_fit_within_three_stderr_and_monte_carlo(passenger, clean):
     assert np.all(np.abs(est - _truth(passenger)) < 3 * se)
     assert np.all(se >= se_cr) and se[0] > 1.5 * se_cr[0]
     ests, ses = [], []
-    for seed in range(1, 15):
+    for seed in range(1, 25):
         r = fit(passenger, _noisy(clean, seed), continuation=False)
         ests.append([r.params[n] for n in NAMES])
         ses.append([r.stderr[n] for n in NAMES])
@@ -108,7 +108,7 @@ def test_cramer_rao_matches_monte_carlo_with_exact_input(passenger, clean):
     """With the exact (analytic) ground input the residuals are white
     measurement noise, and the Cramér-Rao bound H^-1 is the scatter."""
     ests, ses = [], []
-    for seed in range(14):
+    for seed in range(20):
         r = fit(passenger, _noisy(clean, 100 + seed, channels=CH), roads=[ROAD], continuation=False)
         ests.append([r.params[n] for n in NAMES])
         ses.append([r.stderr[n] for n in NAMES])
@@ -160,7 +160,7 @@ def test_optimizers_agree(passenger, clean):
         continuation=False,
     )
     np.testing.assert_allclose(est(ox), est(ref), atol=1e-3 * se.max(), rtol=1e-7)
-    ad = fit(passenger, log, init=_start(passenger), optimizer="adam", steps=600)
+    ad = fit(passenger, log, init=_start(passenger), optimizer="adam", steps=400)
     assert np.all(np.abs(est(ad) - est(ref)) < 0.5 * se), (est(ad) - est(ref)) / se
     sgd = fit(
         passenger,
@@ -196,14 +196,13 @@ def test_multi_log_information_adds(passenger, clean):
 
 
 def test_fleet_equals_vehicle_by_vehicle(passenger):
-    road = Chirp(z0=0.008, f0=0.5, f1=10.0, length_s=2.0)
+    """Three vehicles, logs of different lengths (padded in the batch), fitted
+    in one vmapped call: the same numbers as fitting each alone."""
     cars = [passenger, passenger.replace(k1=1.7e5, c2=1900.0), passenger.replace(k2=2.6e4, mu1=4e5)]
     logs = []
     for i, car in enumerate(cars):
-        t = np.arange(801 - 60 * i) * 2.5e-3  # different lengths
-        lg, _ = synthetic_log(
-            car, road, t, channels=("x1", "a1", "a2"), noise=0.01, seed=i, vehicle=f"v{i}"
-        )
+        t = T[: 1201 - 100 * (i == 2)]  # different lengths
+        lg, _ = synthetic_log(car, ROAD, t, channels=CH, noise=0.01, seed=i, vehicle=f"v{i}")
         logs.append(lg)
     starts = [c.replace(k1=float(c.k1) * 1.2, k2=float(c.k2) * 0.8) for c in cars]
     fleet = fit_fleet(starts, logs)

@@ -530,7 +530,10 @@ class FitResult:
     ``rms_residual`` {channel: RMS of model - measured, channel units};
     ``converged``, ``iterations``, ``seconds``, ``warnings``; ``nuisance``:
     fitted initial-state offsets and channel offsets per log; ``noise``: the
-    noise levels used {log: {channel: sigma}}; ``substeps``, ``optimizer``.
+    noise levels used {log: {channel: sigma}}; ``substeps``, ``optimizer``;
+    ``bias_correction``: {name: correction applied} for the errors-in-variables
+    bias due to the noise of z (already included in ``params``; ``loss`` and
+    ``rms_residual`` are at the corrected parameters).
     """
 
     car: QuarterCar
@@ -552,6 +555,7 @@ class FitResult:
     optimizer: str
     u: np.ndarray = dataclasses.field(repr=False, default=None)
     problem: Problem = dataclasses.field(repr=False, default=None)
+    bias_correction: dict = dataclasses.field(default_factory=dict)
 
     def to_json(self) -> dict:
         """The FORMATS.md JSON keys (plus ``stderr_cramer_rao``, ``nuisance``,
@@ -571,6 +575,7 @@ class FitResult:
             "nuisance": self.nuisance,
             "noise": self.noise,
             "optimizer": self.optimizer,
+            "bias_correction": self.bias_correction,
         }
 
 
@@ -712,6 +717,7 @@ def fit(
     resume: bool = False,
     xtol: float = 1e-10,
     ftol: float = 1e-13,
+    bias_correction: bool = True,
 ) -> FitResult:
     """Fit parameters of ``car`` to one or more logs of one vehicle.
 
@@ -743,6 +749,9 @@ def fit(
             model) in the standard errors (sandwich estimator, see
             `qcar_jax._uncertainty`). Only for logs driven by their z.
         same_vehicle: fit logs that name different vehicles as one anyway.
+        bias_correction: remove the first-order errors-in-variables bias that
+            the noise of the measured z causes (`qcar_jax._uncertainty.
+            input_noise_bias`; with ``z_noise``, for logs driven by their z).
         callback: ``callback(iteration, loss)`` after each iteration.
         checkpoint: file (.npz) to save the iterate to, atomically, as it goes;
             ``resume=True`` starts from it.
@@ -887,6 +896,10 @@ def fit(
                 "the direct fit from the start did not converge to a good fit; "
                 "the fit was repeated with continuation on log length"
             )
+    u, r, J, unc, bias = _apply_bias_correction(
+        u, prob, r, J, unc, bias_correction and z_noise, warnings
+    )
+    loss = float(r @ r) / n_used
     if not np.all(np.isfinite(r)):
         warnings.append(
             "the fitted model's simulation is not finite on some samples "
@@ -914,7 +927,46 @@ def fit(
         warnings,
         name,
         [lg.name for lg in logs],
+        bias,
     )
+
+
+def _apply_bias_correction(u, prob, r, J, unc, enabled, warnings, probes=16):
+    """Correct the errors-in-variables bias due to the noise of z (see
+    `qcar_jax._uncertainty.input_noise_bias`); returns the new (u, r, J, unc,
+    {name: applied correction})."""
+    from ._uncertainty import fit_uncertainty, input_noise_bias
+
+    if not enabled or not np.all(np.isfinite(r)):
+        return u, r, J, unc, {}
+    du, cdu = input_noise_bias(u, prob, r, J, probes=probes)
+    if not np.any(du):
+        return u, r, J, unc, {}
+    u_new = np.asarray(u) + du
+    r_new, J_new = evaluate(u_new, prob)
+    if not np.all(np.isfinite(r_new)):
+        warnings.append(
+            "the errors-in-variables correction was not applied (its model escaped the well)"
+        )
+        return u, r, J, unc, {}
+    unc_new = fit_uncertainty(u_new, prob, z_noise=True, rj=(r_new, J_new), extra_cov_u=cdu)
+    car0, _ = prob.unpack(jnp.asarray(u))
+    car1, _ = prob.unpack(jnp.asarray(u_new))
+    bias = {n: float(getattr(car1, n)) - float(getattr(car0, n)) for n in prob.fit}
+    se = np.sqrt(np.maximum(np.diag(unc_new["cov"]), 0))
+    big = [
+        f"{n} by {abs(bias[n]) / s:.2g}"
+        for n, s in zip(prob.fit, se, strict=True)
+        if s > 0 and abs(bias[n]) > s
+    ]
+    if big:
+        warnings.append(
+            "the noise of the measured z biases plain least squares (errors in variables) "
+            f"by more than a standard error ({', '.join(big)} standard errors); the estimates "
+            "are corrected to first order, but a larger residual bias is possible: a log "
+            "that excites the wheel hop, or a cleaner z, reduces it"
+        )
+    return u_new, r_new, J_new, unc_new, bias
 
 
 CONTINUATION = (1 / 8, 1 / 4, 1 / 2)
@@ -1070,7 +1122,7 @@ def _load_checkpoint(path, fit, logs):
 
 
 def _make_result(
-    u, prob, r, unc, converged, iterations, seconds, warnings, name, log_names=None
+    u, prob, r, unc, converged, iterations, seconds, warnings, name, log_names=None, bias=None
 ) -> FitResult:
     log_names = log_names or [f"log{k}" for k in range(len(prob.logs))]
     car, per = prob.unpack(jnp.asarray(u))
@@ -1126,6 +1178,7 @@ def _make_result(
         optimizer=name,
         u=np.asarray(u),
         problem=prob,
+        bias_correction=dict(bias or {}),
     )
 
 

@@ -25,6 +25,7 @@ from ._errors import QcarInputError
 from ._fit import (
     FIT_NAMES,
     FitResult,
+    _apply_bias_correction,
     _make_result,
     _parse_fit,
     _start_car,
@@ -100,6 +101,7 @@ def fit_fleet(
     xtol: float = 1e-10,
     ftol: float = 1e-13,
     names: Sequence[str] | None = None,
+    bias_correction: bool = True,
 ) -> list[FitResult]:
     """Fit each vehicle of a fleet to its own logs, all in one batched call.
 
@@ -181,7 +183,11 @@ def fit_fleet(
         prob = probs[i]
         r, J = evaluate(u, prob)
         unc = fit_uncertainty(u, prob, z_noise=z_noise, rj=(r, J))
-        warnings = list(unc["warnings"])
+        warnings = []
+        u, r, J, unc, bias = _apply_bias_correction(
+            u, prob, r, J, unc, bias_correction and z_noise, warnings
+        )
+        warnings = list(unc["warnings"]) + warnings
         conv = bool(st.converged[i])
         if not conv:
             warnings.append(f"the optimizer did not converge in {steps} steps")
@@ -196,6 +202,7 @@ def fit_fleet(
             warnings,
             "lm (fleet)",
             [lg.name for lg in per_vehicle[i]],
+            bias,
         )
         results.append(res)
     return results

@@ -20,7 +20,7 @@ r = (model - measured) / sigma and Jacobian J = dr/du:
 Physical covariances follow by the chain rule (k = k_ref exp(u), mu1 =
 mu1_ref + s u). Parameters that the channels do not identify are named in a
 warning: relative standard error above 50 % (mu1: relative to max(|mu1|,
-0.1 k1^2 / 4W)), or a near-singular Fisher information (normalised condition
+0.1 k1^2 / 4W) with the start's k1), or a near-singular Fisher information (normalised condition
 number above 1e12).
 """
 
@@ -54,7 +54,7 @@ def _pinv_sym(H):
     return (V * winv) @ V.T
 
 
-def fit_uncertainty(u, prob: Problem, *, z_noise: bool = True, rj=None) -> dict:
+def fit_uncertainty(u, prob: Problem, *, z_noise: bool = True, rj=None, extra_cov_u=None) -> dict:
     """Covariances of the fitted physical parameters at ``u``.
 
     Returns {``cov``: sandwich covariance (or the Cramér-Rao one when
@@ -63,7 +63,8 @@ def fit_uncertainty(u, prob: Problem, *, z_noise: bool = True, rj=None) -> dict:
     at the truth under the noise model, z-noise included: 1 + sigma_z^2
     trace(J_z J_z^T) / n, trace by a Hutchinson estimate), ``warnings``}. Covariances are in SI
     units squared, in ``prob.fit`` order. ``rj``: (residuals, Jacobian) at u
-    if already known.
+    if already known; ``extra_cov_u``: a covariance (in u) added to the
+    sandwich one (e.g. that of a bias correction).
     """
     u = jnp.asarray(u, dtype=float)
     _, J = evaluate(u, prob) if rj is None else rj
@@ -93,12 +94,14 @@ def fit_uncertainty(u, prob: Problem, *, z_noise: bool = True, rj=None) -> dict:
         row += m
     cov_u_cr = H_inv
     cov_u = H_inv @ (H + B) @ H_inv
+    if extra_cov_u is not None:
+        cov_u = cov_u + extra_cov_u
     P = prob.n_params
     car, _ = prob.unpack(u)
     D = np.array([float(prob.mu_scale) if n == "mu1" else float(getattr(car, n)) for n in prob.fit])
     cov = cov_u[:P, :P] * np.outer(D, D)
     cov_cr = cov_u_cr[:P, :P] * np.outer(D, D)
-    warnings = identifiability_warnings(prob, car, cov_cr, Hn[:P, :P])
+    warnings = identifiability_warnings(prob, car, cov, Hn[:P, :P])
     expected = (n_used + extra) / max(n_used, 1)
     return {
         "cov": cov,
@@ -114,10 +117,9 @@ def identifiability_warnings(prob: Problem, car, cov, Hn) -> list[str]:
     """Warnings naming parameters the data do not identify."""
     out = []
     se = np.sqrt(np.maximum(np.diag(cov), 0))
-    W = float(car.weight)
     for j, n in enumerate(prob.fit):
         v = float(getattr(car, n))
-        ref = max(abs(v), 0.1 * float(car.k1) ** 2 / (4 * W)) if n == "mu1" else abs(v)
+        ref = max(abs(v), 0.1 * float(prob.mu_scale)) if n == "mu1" else abs(v)
         rel = se[j] / ref if ref > 0 else np.inf
         if not np.isfinite(rel) or rel > UNIDENTIFIED_REL:
             out.append(
@@ -141,3 +143,48 @@ def identifiability_warnings(prob: Problem, car, cov, Hn) -> list[str]:
         if not any(msg[:40] in o for o in out):
             out.append(msg)
     return out
+
+
+def input_noise_bias(u, prob: Problem, r, J, *, probes: int = 16, seed: int = 0):
+    """First-order errors-in-variables bias of the fit caused by the noise of
+    the measured z, and the correction that removes it.
+
+    Least squares with a noisy input is biased: at the true parameters the
+    gradient J^T r has the non-zero mean g = sigma_z^2/2 E_v[d^2(J^T r)/ds^2]
+    along random directions v of z (a second-order effect of the noise, e.g.
+    the attenuation of the tire stiffness seen through x1 = xb1 - z). It is
+    estimated by central differences of the gradient at z +- sigma_z v with
+    random-sign probes v (Hutchinson), which needs only the compiled
+    residual-and-Jacobian evaluation; the estimate then moves to u + H^-1 g.
+    Returns (delta_u, cov_delta): the correction and the sampling covariance
+    of its probe average (to be added to the estimate's covariance).
+    """
+    import dataclasses
+
+    rng = np.random.default_rng(seed)
+    H_inv = np.linalg.pinv(J.T @ J, hermitian=True)
+    g0 = J.T @ r
+    P = J.shape[1]
+    ks = [k for k, lg in enumerate(prob.logs) if prob.roads[k] is None and float(lg.sigma_z) > 0]
+    if not ks or probes < 2:
+        return np.zeros(P), np.zeros((P, P))
+    samples = []
+    for _ in range(probes):
+        g = np.zeros(P)
+        for k in ks:
+            lg = prob.logs[k]
+            # probes on the real samples only: padding (fleets) changes nothing
+            nv = int(prob.n_valid[k])
+            v = np.zeros(lg.n_samples)
+            v[:nv] = rng.choice([-1.0, 1.0], size=nv)
+            dz = float(lg.sigma_z) * jnp.asarray(v)
+            gs = []
+            for sign in (1.0, -1.0):
+                lk = dataclasses.replace(lg, z=lg.z + sign * dz)
+                pk = dataclasses.replace(prob, logs=prob.logs[:k] + (lk,) + prob.logs[k + 1 :])
+                rp, Jp = evaluate(u, pk)
+                gs.append(Jp.T @ rp)
+            g += 0.5 * (gs[0] + gs[1]) - g0
+        samples.append(H_inv @ g)
+    s = np.asarray(samples)
+    return s.mean(axis=0), np.atleast_2d(np.cov(s.T, ddof=1)) / probes
