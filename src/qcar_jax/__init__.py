@@ -33,6 +33,19 @@ from ._simulate import equilibrium_state as equilibrium_state
 from ._simulate import simulate as simulate
 
 # --- closed form (asymptotic, multiple scales) -----------------------------
+from ._asymptotic import AsymptoticSteadyState as AsymptoticSteadyState
+from ._asymptotic import ChannelHarmonics as ChannelHarmonics
+from ._asymptotic import asymptotic_steady_state as asymptotic_steady_state
+from ._asymptotic import asymptotic_sweep as asymptotic_sweep
+from ._linear import linear_response as linear_response
+from ._multiple_scales import FoldPoints as FoldPoints
+from ._multiple_scales import ResonanceParameters as ResonanceParameters
+from ._multiple_scales import backbone as backbone
+from ._multiple_scales import backbone_frequency as backbone_frequency
+from ._multiple_scales import fold_points as fold_points
+from ._multiple_scales import frequency_response as frequency_response
+from ._multiple_scales import resonance_parameters as resonance_parameters
+from ._multiple_scales import response_curve as response_curve
 # --- exact periodic steady state and sweeps --------------------------------
 # --- tuning -----------------------------------------------------------------
 from ._metrics import METRIC_NAMES as METRIC_NAMES
