@@ -252,19 +252,41 @@ def _solve(problem: _Problem, w, optimizer, inner: int, outer: int, rho, newton:
     active = jnp.concatenate([lam_al[:nc] + rho * g_al[:nc] > 0, at_hi, at_lo])
     lam0 = jnp.concatenate([lam_al[:nc], jnp.abs(ga) * span, jnp.abs(ga) * span])
 
-    z = jnp.concatenate([u_al, jnp.where(active, lam0, 0.0)])
+    z0 = jnp.concatenate([u_al, jnp.where(active, lam0, 0.0)])
+
+    def polish(z, act):
+        F = lambda z: _kkt(problem, z, w, act)
+
+        def newton_step(z, _):
+            Fz = F(z)
+            Jz = jax.jacfwd(F)(z)
+            dz = jnp.linalg.solve(Jz, -Fz)
+            dz = jnp.where(jnp.all(jnp.isfinite(dz)), dz, 0.0)
+            # damp wild steps (the AL point is close to the KKT point)
+            scale = jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.max(jnp.abs(dz[:n])), 1e-300))
+            z = z + scale * dz
+            # projected Newton: the bounds are a box in u
+            return jnp.concatenate([jnp.clip(z[:n], problem.u_lo, problem.u_hi), z[n:]]), None
+
+        z, _ = jax.lax.scan(newton_step, z, None, length=newton)
+        return z
+
+    def active_set_round(carry, _):
+        # primal-dual active set: Newton on the current set, then activate violated
+        # constraints and release those with negative multipliers
+        z, act, _, _ = carry
+        zn = polish(z, act)
+        zn = jnp.where(jnp.all(jnp.isfinite(zn)), zn, z0)
+        _, g = problem.parts(zn[:n], w)
+        lam = zn[n:]
+        on_box = jnp.concatenate(
+            [jnp.zeros(nc, bool), zn[:n] >= problem.u_hi - tol, zn[:n] <= problem.u_lo + tol]
+        )
+        new = (act & (lam > 0)) | (~act & ((g > 1e-10) | on_box))
+        return (jnp.concatenate([zn[:n], jnp.where(new, lam, 0.0)]), new, zn, act), None
+
+    (_, _, z, active), _ = jax.lax.scan(active_set_round, (z0, active, z0, active), None, length=3)
     F = lambda z: _kkt(problem, z, w, active)
-
-    def newton_step(z, _):
-        Fz = F(z)
-        Jz = jax.jacfwd(F)(z)
-        dz = jnp.linalg.solve(Jz, -Fz)
-        dz = jnp.where(jnp.all(jnp.isfinite(dz)), dz, 0.0)
-        # damp wild steps (the AL point is close to the KKT point)
-        scale = jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.max(jnp.abs(dz[:n])), 1e-300))
-        return z + scale * dz, None
-
-    z, _ = jax.lax.scan(newton_step, z, None, length=newton)
     res = jnp.max(jnp.abs(F(z)))
     u_n, lam_n = z[:n], z[n:]
     J_n, g_n = problem.parts(u_n, w)
@@ -434,7 +456,7 @@ def tune(
     method: str = "band",
     nonlinear: bool = True,
     inner: int = 60,
-    outer: int = 12,
+    outer: int = 20,
     rho: float = 20.0,
     newton: int = 8,
     scales: tuple[float, float] | None = None,
@@ -531,7 +553,7 @@ def pareto_front(
     method: str = "band",
     nonlinear: bool = True,
     inner: int = 60,
-    outer: int = 12,
+    outer: int = 20,
     rho: float = 20.0,
     newton: int = 8,
     scales: tuple[float, float] | None = None,

@@ -96,7 +96,7 @@ def register(sub) -> None:
         action="store_true",
         help="drop the second-order (mu1) corrections of the tension fraction",
     )
-    p.add_argument("--outer", type=int, default=12, help="augmented-Lagrangian updates (12)")
+    p.add_argument("--outer", type=int, default=20, help="augmented-Lagrangian updates (20)")
     p.add_argument("--inner", type=int, default=60, help="optimizer steps per update (60)")
     p.add_argument(
         "--learning-rate",
