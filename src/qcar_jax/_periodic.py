@@ -30,6 +30,7 @@ everywhere), so sweeps compile once and are stored in JAX's persistent cache.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import diffrax
@@ -143,6 +144,9 @@ class PeriodicSteadyState(eqx.Module):
         state0: (xi1, xi2, xi1_dot, xi2_dot) at t = 0 [m, m/s].
         iterations: shooting Newton iterations (integrations over one period).
         newton_step: size of the last Newton step [units of z0].
+        monodromy: (4, 4) monodromy matrix over one period (shooting: of the
+            z0-scaled state (u, du/dtau); harmonic balance: of a diagonally balanced
+            version of it). Its eigenvalues are ``floquet``.
     """
 
     omega: jnp.ndarray
@@ -159,6 +163,7 @@ class PeriodicSteadyState(eqx.Module):
     state0: jnp.ndarray
     iterations: jnp.ndarray
     newton_step: jnp.ndarray
+    monodromy: jnp.ndarray
 
 
 # ---------------------------------------------------------------------------
@@ -224,8 +229,9 @@ def linear_response(car: QuarterCar, omega, z0, *, harmonics: int = 1) -> Harmon
     M, C, K = _matrices(p)
     F = _forcing(p)
     Fc = (F[:, 0] - 1j * F[:, 1]) * p.scale  # f = Re(Fc e^{i w t})
-    Z = K - p.omega**2 * M + 1j * p.omega * C
-    X = jnp.linalg.solve(Z.astype(complex), Fc.astype(complex))
+    Z = (K - p.omega**2 * M + 1j * p.omega * C).astype(complex)
+    det = Z[0, 0] * Z[1, 1] - Z[0, 1] * Z[1, 0]  # 2x2 by Cramer's rule (no LAPACK call)
+    X = jnp.stack([Z[1, 1] * Fc[0] - Z[0, 1] * Fc[1], Z[0, 0] * Fc[1] - Z[1, 0] * Fc[0]]) / det
     cos = jnp.zeros((2, harmonics)).at[:, 0].set(X.real)
     sin = jnp.zeros((2, harmonics)).at[:, 0].set(-X.imag)
     return Harmonics(mean=jnp.zeros(2), cos=cos, sin=sin)
@@ -321,7 +327,40 @@ def _hb_system(p: _Point, H: int, N: int):
     return residual, jacobian, T
 
 
-def _hb_solve(p: _Point, c0, H: int, hb: HarmonicBalance):
+def _solve_linear(A, b, lapack: bool = True):
+    """Solve A x = b (n x n). ``lapack=False``: Gauss-Jordan elimination with partial
+    pivoting in plain array operations (no LAPACK custom call, no row swaps).
+
+    Sweeps sharded over several XLA:CPU devices use the LAPACK-free form: programs
+    with LAPACK calls (solve, eig) were measured to hang when several CPU devices
+    (``--xla_force_host_platform_device_count``) run them at once."""
+    if lapack:
+        return jnp.linalg.solve(A, b)
+    n = A.shape[-1]
+    M = jnp.concatenate([A, b[:, None]], axis=1)
+    ids = jnp.arange(n)
+
+    def step(k, s):
+        M, used, piv = s
+        p = jnp.argmax(jnp.where(used, -1.0, jnp.abs(M[:, k])))
+        oh = ids == p
+        row = oh.astype(M.dtype) @ M
+        f = jnp.where(oh, 0.0, M[:, k] / row[k])
+        return M - f[:, None] * row[None, :], used | oh, piv.at[k].set(p)
+
+    init = (M, _varying(jnp.zeros(n, bool), b[0]), _varying(jnp.zeros(n, int), b[0]))
+    M, _, piv = jax.lax.fori_loop(0, n, step, init)
+    return M[piv, n] / M[piv, ids]
+
+
+def _varying(x, like):
+    """``x`` made data-dependent on ``like`` (same value): loop carries that start from
+    constants must be 'varying' inside ``jax.shard_map``, whose while-loops would
+    otherwise treat them as replicated across devices."""
+    return jnp.where(like == like, x, x)
+
+
+def _hb_solve(p: _Point, c0, H: int, hb: HarmonicBalance, lapack: bool = True):
     """Newton on the HB equations from c0; returns (c, converged, step size, iterations)."""
     N = hb.n_samples(H)
     residual, jacobian, _ = _hb_system(p, H, N)
@@ -337,7 +376,7 @@ def _hb_solve(p: _Point, c0, H: int, hb: HarmonicBalance):
 
     def body(s):
         c, it, _, _, left = s
-        d = jnp.linalg.solve(jacobian(c, p.omega), -residual(c, p.omega))
+        d = _solve_linear(jacobian(c, p.omega), -residual(c, p.omega), lapack)
         dn = jnp.max(jnp.abs(d))
         # limit a wild first step (far start): at most the current size, or 1 (z0)
         lim = jnp.maximum(1.0, jnp.max(jnp.abs(c)))
@@ -346,7 +385,8 @@ def _hb_solve(p: _Point, c0, H: int, hb: HarmonicBalance):
         left = left | outside(c)
         return c, it + 1, jnp.where(ok, dn, jnp.inf), (dn < hb.tol) | ~ok, left
 
-    init = (c0, jnp.array(0), jnp.array(jnp.inf), jnp.array(False), jnp.array(False))
+    v = functools.partial(_varying, like=p.omega)
+    init = (c0, v(jnp.array(0)), v(jnp.array(jnp.inf)), v(jnp.array(False)), v(jnp.array(False)))
     c, it, dn, _, left = jax.lax.while_loop(cond, body, init)
     v = c.reshape(2, 2 * H + 1)
     tail = jnp.max(jnp.abs(v[:, jnp.array([H, 2 * H])]))
@@ -366,8 +406,29 @@ def _first_order_matrix(p: _Point, u1):
     return jnp.concatenate([top, bot], 0)
 
 
+def _expm(A, max_squarings: int = 24):
+    """Matrix exponential of small matrices (..., n, n) by scaling and squaring with a
+    degree-12 Taylor polynomial (|A / 2^s|_1 <= 1/2: truncation below 1e-14 relative).
+    Matrix products only (no LAPACK call), so it batches and shards well."""
+    nrm = jnp.max(jnp.sum(jnp.abs(A), axis=-2), axis=-1)
+    s = jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(nrm, 1e-300) / 0.5)), 0, max_squarings)
+    B = A / (2.0**s)[..., None, None]
+    eye = jnp.broadcast_to(jnp.eye(A.shape[-1], dtype=A.dtype), A.shape)
+    E = eye
+    for k in range(12, 0, -1):  # Horner: I + B/1 (I + B/2 (I + ...))
+        E = eye + (B @ E) / k
+
+    def square(i, E):
+        return jnp.where((i < s)[..., None, None], E @ E, E)
+
+    return jax.lax.fori_loop(0, max_squarings, square, E)
+
+
 def _magnus_monodromy(p: _Point, c, H: int, steps: int):
-    """Monodromy matrix along the HB orbit c: fourth-order Magnus, ``steps`` steps."""
+    """Monodromy matrix along the HB orbit c (fourth-order Magnus, ``steps`` steps),
+    returned in the balanced variables (u1, u2, u1'/sigma, u2'/sigma), sigma =
+    sqrt(kappa/m1)/omega: a similarity transform, so its eigenvalues are the Floquet
+    multipliers, and the exponentials need few squarings."""
     h = 2.0 * np.pi / steps
     g = np.array([0.5 - np.sqrt(3.0) / 6.0, 0.5 + np.sqrt(3.0) / 6.0])
     taus = (np.arange(steps)[:, None] + g[None, :]) * h  # (steps, 2)
@@ -376,10 +437,16 @@ def _magnus_monodromy(p: _Point, c, H: int, steps: int):
         [np.ones(taus.shape + (1,)), np.cos(taus[..., None] * k), np.sin(taus[..., None] * k)], -1
     )
     u1 = jnp.asarray(Tg) @ c[: 2 * H + 1]  # (steps, 2)
-    A1 = jax.vmap(lambda u: _first_order_matrix(p, u))(u1[:, 0])
-    A2 = jax.vmap(lambda u: _first_order_matrix(p, u))(u1[:, 1])
+    sig = jnp.sqrt(p.kap / p.m1) / p.omega
+    S = jnp.array([1.0, 1.0, 1.0, 1.0]).at[2:].set(sig)
+    bal = S[None, :] / S[:, None]  # S^-1 A S
+
+    def Ab(u):
+        return _first_order_matrix(p, u) * bal
+
+    A1, A2 = jax.vmap(Ab)(u1[:, 0]), jax.vmap(Ab)(u1[:, 1])
     Om = 0.5 * h * (A1 + A2) + (np.sqrt(3.0) / 12.0) * h**2 * (A2 @ A1 - A1 @ A2)
-    E = jax.vmap(jax.scipy.linalg.expm)(Om)
+    E = _expm(Om)
     return jax.lax.associative_scan(lambda a, b: b @ a, E)[-1]
 
 
@@ -444,13 +511,13 @@ def _state_from_vec(c, H: int):
     return jnp.concatenate([u, du])
 
 
-def _shoot(p: _Point, w0, H: int, sh: Shooting, max_newton: int):
+def _shoot(p: _Point, w0, H: int, sh: Shooting, max_newton: int, lapack: bool = True):
     """Newton on the period map; returns the outputs of the last evaluated iterate."""
     eye = jnp.eye(4)
 
     def evaluate(w):
         w1, Phi, q, u1s, ok = _period_map(p, w, H, sh)
-        d = jnp.linalg.solve(Phi - eye, w - w1)
+        d = _solve_linear(Phi - eye, w - w1, lapack)
         dn = jnp.max(jnp.abs(d))
         ok = ok & jnp.isfinite(dn) & jnp.all(jnp.isfinite(u1s))
         return d, jnp.where(ok, dn, jnp.inf), ok, Phi, q, u1s
@@ -465,16 +532,17 @@ def _shoot(p: _Point, w0, H: int, sh: Shooting, max_newton: int):
         w_next = jnp.where(done, w, w + d)
         return w_next, it + 1, done, dn, ok, w, Phi, q, u1s
 
+    v = functools.partial(_varying, like=p.omega)
     init = (
         w0,
-        jnp.array(0),
-        jnp.array(False),
-        jnp.array(jnp.inf),
-        jnp.array(False),
+        v(jnp.array(0)),
+        v(jnp.array(False)),
+        v(jnp.array(jnp.inf)),
+        v(jnp.array(False)),
         w0,
-        jnp.full((4, 4), jnp.nan),
-        jnp.full((2, 2 * H + 1), jnp.nan),
-        jnp.full((sh.samples,), jnp.nan),
+        v(jnp.full((4, 4), jnp.nan)),
+        v(jnp.full((2, 2 * H + 1), jnp.nan)),
+        v(jnp.full((sh.samples,), jnp.nan)),
     )
     _, it, _, dn, ok, w, Phi, q, u1s = jax.lax.while_loop(cond, body, init)
     return w, Phi, q, u1s, dn, ok, it
@@ -485,14 +553,14 @@ def _shoot(p: _Point, w0, H: int, sh: Shooting, max_newton: int):
 # ---------------------------------------------------------------------------
 
 
-def _solve(car, omega, z0, c_guess, H: int, method, H_hb: int):
+def _solve(car, omega, z0, c_guess, H: int, method, H_hb: int, lapack: bool = True):
     """Core (scalar point). ``c_guess``: scaled HB coefficients (2 (2 H_hb + 1),).
 
     Returns (PeriodicSteadyState, scaled HB coefficient vector of the solution)."""
     p = _point(car, omega, z0)
     if isinstance(method, HarmonicBalance):
         hb = method
-        c, conv, dn, it, left = _hb_solve(p, c_guess, H_hb, hb)
+        c, conv, dn, it, left = _hb_solve(p, c_guess, H_hb, hb, lapack)
         Phi = _magnus_monodromy(p, c, H_hb, hb.floquet_steps)
         harm = _pad_harmonics(_from_vec(c, H_hb, p.scale), H)
         _, _, T = _hb_system(p, H_hb, hb.n_samples(H_hb))
@@ -501,18 +569,21 @@ def _solve(car, omega, z0, c_guess, H: int, method, H_hb: int):
     else:
         sh = method
         if sh.start == "harmonic-balance":
-            c_hb, _, _, _, left = _hb_solve(p, c_guess, H_hb, sh.hb)
+            c_hb, _, _, _, left = _hb_solve(p, c_guess, H_hb, sh.hb, lapack)
         else:
             c_hb, left = c_guess, jnp.array(False)
         w0 = _state_from_vec(c_hb, H_hb)
-        w, Phi, q, u1s, dn, ok, it = _shoot(p, w0, H, sh, sh.max_newton)
+        w, Phi, q, u1s, dn, ok, it = _shoot(p, w0, H, sh, sh.max_newton, lapack)
         conv = ok & (dn < sh.tol)
         harm = Harmonics(
             mean=q[:, 0] * p.scale, cos=q[:, 1 : H + 1] * p.scale, sin=q[:, H + 1 :] * p.scale
         )
         c = jnp.where(conv & (it == 1), c_hb, _vec_from_quadrature(q, H, H_hb))
-    mult = jnp.linalg.eigvals(Phi)
-    mult = mult[jnp.argsort(-jnp.abs(mult))]
+    if lapack:
+        mult = jnp.linalg.eigvals(Phi)
+        mult = mult[jnp.argsort(-jnp.abs(mult))]
+    else:  # filled in on the host from ``monodromy`` (see _sweep)
+        mult = jnp.full((4,), jnp.nan, dtype=jnp.result_type(Phi.dtype, jnp.complex64))
     x1 = p.x1s + p.scale * u1s
     out_of_well = jnp.where(p.mus > 0, u1s < p.usad, u1s > p.usad)
     escaped = jnp.any(out_of_well) | ~jnp.all(jnp.isfinite(u1s)) | ~jnp.isfinite(dn)
@@ -536,6 +607,7 @@ def _solve(car, omega, z0, c_guess, H: int, method, H_hb: int):
         state0=jnp.where(converged, state0, jnp.nan),
         iterations=it,
         newton_step=dn,
+        monodromy=jnp.where(converged, Phi, jnp.nan),
     )
     return res, c
 

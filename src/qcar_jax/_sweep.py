@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -41,21 +42,29 @@ def sweep_mesh(devices=None) -> jax.sharding.Mesh:
     return jax.sharding.Mesh(np.array(devs), (_AXIS,))
 
 
-def _point_fn(method, H: int, H_hb: int, guess_order: int):
+def _point_fn(method, H: int, H_hb: int, guess_order: int, lapack: bool):
     def one(row):
         car = QuarterCar(*(row[i] for i in range(7)))
         omega, z0 = row[7], row[8]
         c0 = _guess_vec(car, omega, z0, None, H_hb, guess_order)
-        return _solve(car, omega, z0, c0, H, method, H_hb)[0]
+        return _solve(car, omega, z0, c0, H, method, H_hb, lapack)[0]
 
     return one
 
 
+def _uses_lapack(mesh) -> bool:
+    """LAPACK calls are avoided only when several CPU devices run the program at once
+    (measured to hang there, see `_periodic._solve_linear`)."""
+    devs = list(mesh.devices.flat)
+    return len(devs) == 1 or devs[0].platform != "cpu"
+
+
 def _compiled(method, H: int, H_hb: int, guess_order: int, mesh):
+    lapack = _uses_lapack(mesh)
     key = (repr(method), H, H_hb, guess_order, tuple(d.id for d in mesh.devices.flat))
     fn = _CACHE.get(key)
     if fn is None:
-        one = jax.vmap(_point_fn(method, H, H_hb, guess_order))
+        one = jax.vmap(_point_fn(method, H, H_hb, guess_order, lapack))
         fn = jax.jit(
             jax.shard_map(one, mesh=mesh, in_specs=P(_AXIS), out_specs=P(_AXIS), check_vma=False)
         )
@@ -148,6 +157,8 @@ def exact_sweep(
             xs = jax.make_array_from_callback(blk.shape, sharding, lambda idx, b=blk: b[idx])
             out = fn(xs)
             out = jax.tree.map(lambda a, m=m: _to_host(a)[:m], out)
+            if not _uses_lapack(mesh):
+                out = _host_floquet(out)
             parts.append(out)
             bar.update(m)
     finally:
@@ -155,6 +166,19 @@ def exact_sweep(
             bar.__exit__(None, None, None)
     res = jax.tree.map(lambda *a: np.concatenate(a, axis=0), *parts)
     return jax.tree.map(lambda a: a.reshape(shape + a.shape[1:]), res)
+
+
+def _host_floquet(r: PeriodicSteadyState) -> PeriodicSteadyState:
+    """Floquet multipliers from the monodromy matrices, on the host (NumPy)."""
+    conv = np.asarray(r.converged)
+    Phi = np.where(conv[:, None, None], np.asarray(r.monodromy), 0.0)
+    mult = np.linalg.eigvals(Phi)
+    mult = np.take_along_axis(mult, np.argsort(-np.abs(mult), axis=1), axis=1)
+    mult = np.where(conv[:, None], mult, np.nan)
+    maxf = np.where(conv, np.abs(mult[:, 0]), np.nan)
+    with np.errstate(invalid="ignore"):
+        stable = conv & (maxf < 1.0)
+    return eqx.tree_at(lambda t: (t.floquet, t.max_floquet, t.stable), r, (mult, maxf, stable))
 
 
 def sweep_arrays(res: PeriodicSteadyState) -> dict[str, np.ndarray]:

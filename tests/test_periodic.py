@@ -1,0 +1,293 @@
+"""Exact periodic steady state: against an independent SciPy integration, the linear
+theory, the closed form, the exact averaged identities, and batch behaviour.
+
+All sweeps here use one compiled program (harmonics=8, chunks of 16 points) so the
+file compiles the harmonic-balance sweep once and the shooting method once.
+"""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from qcar_jax import QuarterCar
+from qcar_jax._periodic import HarmonicBalance, Shooting, periodic_steady_state
+from qcar_jax._sweep import exact_sweep
+
+H = 8
+CHUNK = 16
+
+
+def sweep(car, omegas, z0, **kw):
+    return exact_sweep(car, omegas, z0, harmonics=H, chunk_size=CHUNK, **kw)
+
+
+# ---------------------------------------------------------------------------
+# independent reference: SciPy DOP853 on MODEL.md eq (3), paper coordinates
+# ---------------------------------------------------------------------------
+
+
+def _static(p):
+    W = (p["m1"] + p["m2"]) * p["g"]
+    x1s = -2 * W / (p["k1"] + np.sqrt(p["k1"] ** 2 - 4 * p["mu1"] * W))
+    return x1s, x1s - p["m2"] * p["g"] / p["k2"]
+
+
+def _rhs(p, om, z0, H_q=0):
+    m1, m2, k1, k2, c2, mu1, g = (p[k] for k in ("m1", "m2", "k1", "k2", "c2", "mu1", "g"))
+    x1s, x2s = _static(p)
+    ks = np.arange(1, H_q + 1)
+
+    def f(t, y):
+        x1, x2, v1, v2 = y[:4]
+        z, zd, zdd = z0 * np.cos(om * t), -z0 * om * np.sin(om * t), -z0 * om**2 * np.cos(om * t)
+        fs = k2 * (x2 - x1 - z) + c2 * (v2 - v1 - zd)
+        a1 = (fs - k1 * x1 - mu1 * x1**2 - m1 * g) / m1 - zdd
+        a2 = (-fs - m2 * g) / m2
+        out = [v1, v2, a1, a2]
+        if H_q:
+            xi = np.array([x1 - x1s, x2 - x2s])
+            b = np.concatenate([[0.5], np.cos(ks * om * t), np.sin(ks * om * t)])
+            out += list((xi[:, None] * b[None, :]).ravel() * om / np.pi)
+        return out
+
+    return f
+
+
+def scipy_steady_state(car, om, z0, *, tol=1e-11, max_periods=3000, Hq=H):
+    """Integrate from static equilibrium at rest, period by period (DOP853, rtol 1e-12),
+    until the state repeats to ``tol * z0``; then the Fourier coefficients of xi over
+    one more period by quadrature. Returns (mean (2,), cos (2, Hq), sin (2, Hq))."""
+    p = car.to_dict()
+    x1s, x2s = _static(p)
+    T = 2 * np.pi / om
+    y = np.array([x1s, x2s, 0.0, 0.0])
+    f = _rhs(p, om, z0)
+    scale = np.array([1, 1, 1 / om, 1 / om]) / z0
+    t, n = 0.0, 0
+    while True:
+        sol = solve_ivp(
+            f,
+            (t, t + 10 * T),
+            y,
+            method="DOP853",
+            rtol=1e-12,
+            atol=1e-14,
+            t_eval=[t + 9 * T, t + 10 * T],
+        )
+        y9, y10 = sol.y[:, 0], sol.y[:, 1]
+        t, y, n = t + 10 * T, y10, n + 10
+        if np.max(np.abs((y10 - y9) * scale)) < tol:
+            break
+        assert n < max_periods, "reference did not settle"
+    fq = _rhs(p, om, z0, Hq)
+    sol = solve_ivp(
+        fq,
+        (t, t + T),
+        np.concatenate([y, np.zeros(2 * (2 * Hq + 1))]),
+        method="DOP853",
+        rtol=1e-12,
+        atol=1e-14,
+    )
+    q = sol.y[4:, -1].reshape(2, 2 * Hq + 1)
+    # phase: t is a whole number of periods, so cos(k om t) is the same as at 0
+    return q[:, 0], q[:, 1 : Hq + 1], q[:, Hq + 1 :]
+
+
+LIGHT = dict(c2=400.0)  # lightly damped (body-mode damping ratio ~0.08)
+
+CASES = [  # (label, overrides, omega, z0)
+    ("body resonance", {}, 7.7, 0.01),
+    ("mid", {}, 30.0, 0.01),
+    ("wheel hop", {}, 67.7, 0.01),
+    ("light damping, wheel hop", LIGHT, 66.0, 0.003),
+    ("light damping, body", LIGHT, 7.8, 0.003),
+]
+
+
+@pytest.fixture(scope="module")
+def ref_results(passenger):
+    cars = [passenger.replace(**o) for _, o, _, _ in CASES]
+    batch = QuarterCar(
+        *(
+            np.array([float(getattr(c, k)) for c in cars])
+            for k in ("m1", "m2", "k1", "k2", "c2", "mu1", "g")
+        )
+    )
+    om = np.array([c[2] for c in CASES])
+    z0 = np.array([c[3] for c in CASES])
+    hb = sweep(batch, om, z0)
+    sh = sweep(batch, om, z0, method=Shooting())
+    refs = [scipy_steady_state(c, o, z) for c, o, z in zip(cars, om, z0, strict=True)]
+    return hb, sh, refs, z0
+
+
+@pytest.mark.parametrize("i", range(len(CASES)), ids=[c[0] for c in CASES])
+@pytest.mark.parametrize("which", ["harmonic-balance", "shooting"])
+def test_against_long_scipy_integration(ref_results, i, which):
+    hb, sh, refs, z0 = ref_results
+    r = hb if which == "harmonic-balance" else sh
+    assert r.converged[i] and not r.escaped[i]
+    mean, cos, sin = refs[i]
+    # accuracy target: 1e-9 z0 on every coefficient (the reference is good to ~1e-11 z0)
+    err = max(
+        np.max(np.abs(r.harmonics.mean[i] - mean)),
+        np.max(np.abs(r.harmonics.cos[i] - cos)),
+        np.max(np.abs(r.harmonics.sin[i] - sin)),
+    )
+    assert err < 1e-9 * z0[i], err / z0[i]
+
+
+def test_methods_agree_floquet(ref_results):
+    """Magnus monodromy along the HB orbit vs the Diffrax variational matrix."""
+    hb, sh, _, _ = ref_results
+    np.testing.assert_allclose(np.abs(hb.floquet), np.abs(sh.floquet), rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose(hb.max_floquet, sh.max_floquet, rtol=1e-8)
+    assert np.all(hb.stable) and np.all(sh.stable)
+
+
+def test_exact_averaged_identities(ref_results, passenger):
+    """MODEL.md: mean(x2 - x1) = x2s - x1s and kappa mean(xi1) + mu1 mean(xi1^2) = 0."""
+    hb, sh, _, z0 = ref_results
+    for r in (hb, sh):
+        h = r.harmonics
+        np.testing.assert_allclose(h.mean[:, 1] - h.mean[:, 0], 0.0, atol=1e-10 * z0.max())
+        cars = [passenger.replace(**o) for _, o, _, _ in CASES]
+        kap = np.array([float(c.kappa()) for c in cars])
+        mu1 = np.array([float(c.mu1) for c in cars])
+        m, c, s = h.mean[:, 0], h.cos[:, 0], h.sin[:, 0]
+        msq = m**2 + 0.5 * np.sum(c**2 + s**2, axis=-1)
+        lhs = kap * m + mu1 * msq
+        assert np.all(np.abs(lhs) < 1e-10 * mu1 * msq), lhs / (mu1 * msq)
+
+
+def test_linear_floquet_and_response(passenger):
+    """mu1 = 0: multipliers exp(r T) for the roots r of det(r^2 M + r C + K) = 0, and the
+    exact complex frequency response."""
+    car = passenger.replace(mu1=0.0)
+    om = np.array([3.0, 8.0, 40.0, 68.0, 140.0])
+    r_hb = sweep(car, om, 0.01)
+    r_sh = sweep(car, om, 0.01, method=Shooting())
+    m1, m2, k1, k2, c2 = (float(getattr(car, k)) for k in ("m1", "m2", "k1", "k2", "c2"))
+    # det = (m1 r^2 + c2 r + k1 + k2)(m2 r^2 + c2 r + k2) - (c2 r + k2)^2
+    poly = np.polysub(np.polymul([m1, c2, k1 + k2], [m2, c2, k2]), np.polymul([c2, k2], [c2, k2]))
+    r = np.roots(poly)
+    assert np.all(r.real < 0)
+    for i, w in enumerate(om):
+        expect = np.sort_complex(np.exp(r * 2 * np.pi / w))
+        for res, tol in ((r_hb, 1e-11), (r_sh, 1e-8)):
+            got = np.sort_complex(res.floquet[i])
+            np.testing.assert_allclose(got, expect, rtol=tol, atol=1e-13)
+        # exact linear response: (K - w^2 M + i w C) X = F
+        M = np.diag([m1, m2])
+        C = c2 * np.array([[1, -1], [-1, 1]])
+        K = np.array([[k1 + k2, -k2], [-k2, k2]])
+        F = 0.01 * np.array([-k2 - 1j * w * c2 + m1 * w**2, k2 + 1j * w * c2])
+        X = np.linalg.solve(K - w**2 * M + 1j * w * C, F)
+        for res in (r_hb, r_sh):
+            np.testing.assert_allclose(res.harmonics.cos[i, :, 0], X.real, atol=1e-12)
+            np.testing.assert_allclose(res.harmonics.sin[i, :, 0], -X.imag, atol=1e-12)
+            np.testing.assert_allclose(res.harmonics.cos[i, :, 1:], 0.0, atol=1e-13)
+            np.testing.assert_allclose(res.harmonics.mean[i], 0.0, atol=1e-13)
+
+
+def test_closed_form_order_slopes(passenger):
+    """At small z0 the closed form of order N differs from the exact solution by
+    O(z0^(N+1)): regress log(error) on log(z0)."""
+    asym = pytest.importorskip("qcar_jax._asymptotic")
+    z0s = np.geomspace(2e-4, 2e-3, 4)
+    om = 30.0
+    ex = sweep(passenger, np.full(4, om), z0s)
+    assert np.all(ex.converged)
+    for order in (1, 2, 3):
+        errs = []
+        for j, z in enumerate(z0s):
+            a = asym.asymptotic_steady_state(passenger, om, z, order=order).harmonics
+            Ha = a.cos.shape[-1]
+            e = max(
+                np.max(np.abs(ex.harmonics.mean[j] - np.asarray(a.mean))),
+                np.max(np.abs(ex.harmonics.cos[j, :, :Ha] - np.asarray(a.cos))),
+                np.max(np.abs(ex.harmonics.sin[j, :, :Ha] - np.asarray(a.sin))),
+                np.max(np.abs(ex.harmonics.cos[j, :, Ha:])),
+            )
+            errs.append(e)
+        slope = np.polyfit(np.log(z0s), np.log(errs), 1)[0]
+        assert abs(slope - (order + 1)) < 0.15, (order, slope, errs)
+
+
+def test_escaping_point_is_flagged_rest_kept(passenger):
+    om = np.array([20.0, 67.7, 67.7, 100.0, 7.7])
+    z0 = np.array([0.01, 0.01, 0.2, 0.01, 0.01])  # point 2 leaves the tire potential well
+    r = sweep(passenger, om, z0)
+    assert r.escaped.tolist() == [False, False, True, False, False]
+    assert r.converged.tolist() == [True, True, False, True, True]
+    assert np.all(np.isnan(r.harmonics.cos[2])) and np.isnan(r.max_floquet[2])
+    good = np.array([0, 1, 3, 4])
+    alone = sweep(passenger, om[good], z0[good])
+    np.testing.assert_allclose(r.harmonics.cos[good], alone.harmonics.cos, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(r.max_floquet[good], alone.max_floquet, rtol=1e-13)
+
+
+def test_scalar_api_jit_vmap_matches_sweep(passenger):
+    om = jnp.array([10.0, 60.0])
+    f = jax.jit(jax.vmap(lambda w: periodic_steady_state(passenger, w, 0.01, harmonics=H)))
+    r = f(om)
+    s = sweep(passenger, np.asarray(om), 0.01)
+    np.testing.assert_allclose(np.asarray(r.harmonics.cos), s.harmonics.cos, atol=1e-15)
+    assert r.floquet.shape == (2, 4) and r.floquet.dtype == jnp.complex128
+    assert isinstance(HarmonicBalance(), HarmonicBalance)
+
+
+def test_batched_vehicles_and_grid(passenger):
+    """Broadcasting: two vehicles x three frequencies, equal to separate sweeps."""
+    cars = QuarterCar(
+        *(
+            np.full((2, 1), float(getattr(passenger, k)))
+            for k in ("m1", "m2", "k1", "k2", "c2", "mu1", "g")
+        )
+    )
+    cars = cars.replace(c2=np.array([[1500.0], [800.0]]))
+    om = np.array([5.0, 30.0, 70.0])
+    r = sweep(cars, om[None, :], 0.01)
+    assert r.converged.shape == (2, 3) and r.harmonics.cos.shape == (2, 3, 2, H)
+    soft = sweep(passenger.replace(c2=800.0), om, 0.01)
+    np.testing.assert_allclose(r.harmonics.cos[1], soft.harmonics.cos, atol=1e-15)
+
+
+_SHARD_SCRIPT = textwrap.dedent(
+    """
+    import sys, jax, numpy as np
+    jax.config.update("jax_enable_x64", True)
+    from qcar_jax import QuarterCar
+    from qcar_jax._sweep import exact_sweep
+    assert len(jax.devices()) == 4, jax.devices()
+    om = np.linspace(2.0, 150.0, 37)
+    r = exact_sweep(QuarterCar.preset("passenger"), om, 0.01, harmonics=8, chunk_size=16)
+    np.savez(sys.argv[1], cos=r.harmonics.cos, sin=r.harmonics.sin, mean=r.harmonics.mean,
+             floq=r.max_floquet, conv=r.converged)
+    """
+)
+
+
+@pytest.mark.slow
+def test_sharded_over_four_cpu_devices_equals_unsharded(passenger, tmp_path):
+    out = tmp_path / "sharded.npz"
+    env = dict(
+        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu"
+    )
+    subprocess.run(
+        [sys.executable, "-c", _SHARD_SCRIPT, str(out)], check=True, env=env, timeout=300
+    )
+    s = np.load(out)
+    om = np.linspace(2.0, 150.0, 37)
+    r = sweep(passenger, om, 0.01)
+    assert s["conv"].all() and r.converged.all()
+    for k, a in (("cos", r.harmonics.cos), ("sin", r.harmonics.sin), ("mean", r.harmonics.mean)):
+        np.testing.assert_allclose(s[k], a, rtol=0, atol=1e-14 * 0.01)
+    np.testing.assert_allclose(s["floq"], r.max_floquet, rtol=1e-12)
