@@ -407,29 +407,31 @@ def _steady_state(car, omega, z0, order, about, tol, escape_tol, resonance_tol, 
     ratio, res_ratio = B(diagnostics, X1, X2, omega)
     m1, c1, s1 = x1h
     m2, c2, s2 = x2h
-    xi_max, xi_min = _extremes(m1, c1, s1)
-    x1_max = x1s + xi_max
-    x1_min = x1s + xi_min
-    tension = x1_max > 0
-    mu = car.mu1
-    excursion = jnp.maximum(jnp.maximum(-mu * xi_min, -mu * xi_max), 0.0)
-    escape_margin = 1.0 - excursion / kap
+
+    def verdict(x1h, x2h, ratio, res_ratio):
+        m1, c1, s1 = x1h
+        xi_max, xi_min = _extremes(m1, c1, s1)
+        tension = x1s + xi_max > 0
+        mu = car.mu1
+        excursion = jnp.maximum(jnp.maximum(-mu * xi_min, -mu * xi_max), 0.0)
+        escape_margin = 1.0 - excursion / kap
+        finite = jnp.isfinite(m1) & jnp.isfinite(x2h[0])
+        for a in (c1, s1, x2h[1], x2h[2]):
+            finite = finite & jnp.all(jnp.isfinite(a), axis=-1)
+        valid = (
+            finite
+            & (ratio <= tol)
+            & ~tension
+            & (escape_margin >= escape_tol)
+            & (jnp.max(res_ratio, axis=-1) <= resonance_tol)
+        )
+        return x1s + xi_max, x1s + xi_min, tension, escape_margin, valid
+
+    x1_max, x1_min, tension, escape_margin, valid = B(verdict, x1h, x2h, ratio, res_ratio)
     harm = Harmonics(
         mean=jnp.stack([m1, m2], axis=-1),
         cos=jnp.stack([c1, c2], axis=-2),
         sin=jnp.stack([s1, s2], axis=-2),
-    )
-    finite = (
-        jnp.all(jnp.isfinite(harm.cos), axis=(-1, -2))
-        & jnp.all(jnp.isfinite(harm.sin), axis=(-1, -2))
-        & jnp.all(jnp.isfinite(harm.mean), axis=-1)
-    )
-    valid = (
-        finite
-        & (ratio <= tol)
-        & ~tension
-        & (escape_margin >= escape_tol)
-        & (jnp.max(res_ratio, axis=-1) <= resonance_tol)
     )
     return AsymptoticSteadyState(
         omega=omega,
@@ -478,7 +480,8 @@ def _sweep_jit(car, omegas, z0, tol, escape_tol, resonance_tol, *, order, about,
     out = jax.lax.map(
         lambda a: run(a[0], a[1]), (om.reshape(n_chunks, chunk), zz.reshape(n_chunks, chunk))
     )
-    return jax.tree.map(lambda a: a.reshape((n_chunks * chunk,) + a.shape[2:])[:n], out)
+    out = jax.tree.map(lambda a: a.reshape((n_chunks * chunk,) + a.shape[2:])[:n], out)
+    return eqx.tree_at(lambda r: (r.omega, r.z0), out, (omegas, z0))
 
 
 def asymptotic_steady_state(
