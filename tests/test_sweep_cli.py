@@ -1,0 +1,225 @@
+"""`qcar sweep` and `qcar demo`: the FORMATS.md CSV, values, bad inputs, the cache."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from qcar_jax._io import read_table
+from qcar_jax._response import sweep_header
+from qcar_jax._sweep import exact_sweep
+from qcar_jax.cli import main
+
+GRID = "2:150:16"  # 16 points: the same compiled chunk in every exact test here
+EXACT_FLAGS = ["converged", "stable", "max_floquet", "tire_tension", "escaped"]
+
+
+@pytest.fixture(autouse=True)
+def _no_home_cache(monkeypatch):
+    monkeypatch.setenv("QCAR_CACHE_DIR", "off")
+
+
+def run(args, capsys):
+    rc = main(args)
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+def header_of(path):
+    with open(path) as f:
+        return f.readline().strip().split(",")
+
+
+def test_exact_csv_header_and_values(tmp_path, capsys, passenger):
+    out = tmp_path / "s.csv"
+    rc, _, err = run(
+        [
+            "sweep",
+            "--z0",
+            "0.01",
+            "--omega",
+            GRID,
+            "--method",
+            "exact",
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        capsys,
+    )
+    assert rc == 0, err
+    assert header_of(out) == ["omega"] + sweep_header(3) + EXACT_FLAGS
+    t = read_table(out, allow_other=True)
+    om = np.linspace(2, 150, 16)
+    np.testing.assert_allclose(t["omega"], om, rtol=1e-15)
+    r = exact_sweep(passenger, om, 0.01, harmonics=3)
+    np.testing.assert_allclose(t["x1_c1"], r.harmonics.cos[:, 0, 0], rtol=1e-14, atol=1e-18)
+    np.testing.assert_allclose(t["x2_s3"], r.harmonics.sin[:, 1, 2], rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(t["x1_mean"], r.harmonics.mean[:, 0], rtol=1e-12, atol=1e-18)
+    assert set(np.unique(t["converged"])) == {1.0} and set(np.unique(t["stable"])) == {1.0}
+    np.testing.assert_allclose(t["max_floquet"], r.max_floquet, rtol=1e-14)
+    # FORMATS.md: x(t) - xs = mean + sum_k ...; the exact averaged identity mean(x2 - x1) = 0
+    np.testing.assert_allclose(t["x2_mean"] - t["x1_mean"], 0.0, atol=1e-13)
+
+
+def test_asymptotic_and_both_headers(tmp_path, capsys):
+    pytest.importorskip("qcar_jax._asymptotic")
+    a = tmp_path / "a.csv"
+    rc, _, err = run(
+        [
+            "sweep",
+            "--omega",
+            GRID,
+            "--method",
+            "asymptotic",
+            "--order",
+            "2",
+            "--harmonics",
+            "3",
+            "--out",
+            str(a),
+        ],
+        capsys,
+    )
+    assert rc == 0, err
+    assert header_of(a) == ["omega"] + sweep_header(3) + ["valid", "tire_tension"]
+    ta = read_table(a, allow_other=True)
+    np.testing.assert_allclose(ta["x1_c3"], 0.0)  # order 2 has no third harmonic
+    b = tmp_path / "b.csv"
+    png = tmp_path / "b.png"
+    rc, _, err = run(
+        [
+            "sweep",
+            "--omega",
+            GRID,
+            "--method",
+            "both",
+            "--out",
+            str(b),
+            "--plot",
+            str(png),
+            "--quiet",
+        ],
+        capsys,
+    )
+    assert rc == 0, err
+    assert header_of(b) == (
+        ["omega"]
+        + sweep_header(3, "asym_")
+        + ["asym_valid", "asym_tire_tension"]
+        + sweep_header(3, "exact_")
+        + ["exact_" + f for f in EXACT_FLAGS]
+    )
+    tb = read_table(b, allow_other=True)
+    ok = tb["asym_valid"] == 1
+    # order-3 closed form and exact agree where the closed form says it is valid
+    rel = np.abs(tb["asym_x1_c1"] - tb["exact_x1_c1"])[ok] / 0.01
+    assert ok.sum() >= 12 and rel.max() < 1e-3
+    assert png.stat().st_size > 10_000
+
+
+def test_grid_options(tmp_path, capsys):
+    out = tmp_path / "g.csv"
+    rc, _, err = run(
+        ["sweep", "--omega", "1:20:16", "--log", "--hz", "--out", str(out), "--quiet"], capsys
+    )
+    assert rc == 0, err
+    np.testing.assert_allclose(
+        read_table(out, allow_other=True)["omega"], 2 * np.pi * np.geomspace(1, 20, 16), rtol=1e-14
+    )
+    f = tmp_path / "om.txt"
+    f.write_text("# rad/s\n5\n\n30.5\n70\n")
+    rc, _, err = run(["sweep", "--omega-file", str(f), "--out", str(out), "--quiet"], capsys)
+    assert rc == 0, err
+    np.testing.assert_allclose(
+        read_table(out, allow_other=True, min_rows=1)["omega"], [5, 30.5, 70]
+    )
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--omega", "2:150"], "START:STOP:N"),
+        (["--omega", "2:150:0"], "N 0 must be >= 1"),
+        (["--omega", "2:150:x"], "is not an integer"),
+        (["--omega", "a:150:10"], "is not a number"),
+        (["--omega", "0:150:10"], "must be positive"),
+        (["--omega", "5:5:10"], "equal"),
+        (["--omega", GRID, "--z0", "nan"], "not finite"),
+        (["--omega", GRID, "--z0", "-0.01"], "non-negative"),
+        (["--omega", GRID, "--order", "0"], "--order 0 must be >= 1"),
+        (["--omega", GRID, "--harmonics", "0"], "--harmonics 0 must be >= 1"),
+        (["--omega-file", "/nonexistent/om.txt"], "does not exist"),
+        ([], "--omega START:STOP:N or --omega-file"),
+        (["--omega", GRID, "--omega-file", "x"], "not allowed with"),
+        (["--omega", GRID, "--mu1", "1e9"], "no static equilibrium"),
+        (["--omega", GRID, "--out", "/nonexistent/dir/s.csv"], "does not exist"),
+    ],
+)
+def test_bad_input(args, needle, capsys):
+    rc, out, err = run(["sweep", *args], capsys)
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], err
+    assert "Traceback" not in err
+
+
+def test_escape_is_flagged_not_fatal(tmp_path, capsys):
+    out = tmp_path / "e.csv"
+    rc, _, err = run(
+        ["sweep", "--z0", "0.2", "--omega", "60:75:16", "--out", str(out), "--quiet"], capsys
+    )
+    assert rc == 0
+    t = np.genfromtxt(out, delimiter=",", names=True)  # NaN coefficients: not read_table
+    assert t["escaped"].sum() > 0 and "escape the tire potential well" in err
+    assert np.all(np.isnan(t["x1_c1"][t["escaped"] == 1]))
+
+
+@pytest.mark.slow
+def test_demo(tmp_path, capsys):
+    rc, out, err = run(["demo", "--out-dir", str(tmp_path), "--quiet"], capsys)
+    assert rc == 0, err
+    assert (tmp_path / "qcar-demo.png").stat().st_size > 20_000
+    assert "300/300 converged" in out and "wheel hop" in out
+
+
+_CACHE_SCRIPT = textwrap.dedent(
+    """
+    import json, sys
+    from jax import monitoring
+    ev = []
+    monitoring.register_event_listener(lambda name, **kw: ev.append(name))
+    from qcar_jax.cli import main
+    rc = main(["sweep", "--z0", "0.01", "--omega", "2:150:40", "--quiet", "--out", sys.argv[1]])
+    print(json.dumps({"rc": rc, "hits": ev.count("/jax/compilation_cache/cache_hits"),
+                      "misses": ev.count("/jax/compilation_cache/cache_misses")}))
+    """
+)
+
+
+@pytest.mark.slow
+def test_repeated_sweep_does_not_compile_again(tmp_path):
+    """The exact sweep program has no host callbacks, so JAX's persistent cache stores it
+    (measured with the library default EQX_ON_ERROR, i.e. without the CLI entry's help)."""
+    env = dict(os.environ, QCAR_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop("EQX_ON_ERROR", None)
+    runs = []
+    for i in range(2):
+        p = subprocess.run(
+            [sys.executable, "-c", _CACHE_SCRIPT, str(tmp_path / f"{i}.csv")],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=True,
+        )
+        runs.append(json.loads(p.stdout.strip().splitlines()[-1]))
+    assert runs[0]["rc"] == runs[1]["rc"] == 0
+    assert runs[0]["misses"] >= 1
+    assert runs[1]["misses"] == 0 and runs[1]["hits"] >= 1, runs
+    a = (tmp_path / "0.csv").read_text()
+    assert a == (tmp_path / "1.csv").read_text()
