@@ -445,7 +445,7 @@ def lm_host(
     rj = rj or (lambda v: evaluate(v, prob))
     u = np.asarray(u, dtype=float)
     r, J = rj(u)
-    n_used = _n_used_host(prob)
+    n_used = _n_used_host(prob) if isinstance(prob, Problem) else max(r.size, 1)
     nu = 2.0
     converged = False
     it = 0
