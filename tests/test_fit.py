@@ -304,3 +304,46 @@ def test_bad_fit_arguments(passenger, clean):
     tiny = make_log(t, clean["z"][:30], {"a2": clean["a2"][:30]})
     fit_ok = fit(passenger, tiny, fit=("k2",))
     assert np.isfinite(fit_ok.params["k2"])
+
+
+@pytest.mark.slow
+def test_stepped_sine_fit_from_exact_orbits(passenger, tmp_path):
+    """Stepped-sine harmonics computed by the exact periodic orbits (harmonic
+    balance), with 1e-6 m noise, written as a sweep CSV with z0: the closed-form
+    fit from a 30 % wrong start recovers the truth within 3 standard errors, and
+    the noise level from the residuals."""
+    from qcar_jax._io import write_csv
+    from qcar_jax._periodic import periodic_steady_state
+    from qcar_jax._response import sweep_columns, sweep_header
+    from qcar_jax._stepped_sine import fit_stepped_sine, read_stepped_sine
+
+    om = np.linspace(4.0, 120.0, 24)
+    z0 = np.where(np.arange(24) % 2 == 0, 0.002, 0.004)
+    ss = jax.vmap(lambda w, a: periodic_steady_state(passenger, w, a, harmonics=3))(
+        jnp.asarray(om), jnp.asarray(z0)
+    )
+    assert bool(jnp.all(ss.converged))
+    cols = sweep_columns(ss.harmonics, 3)
+    rng = np.random.default_rng(0)
+    cols = {k: v + 1e-6 * rng.standard_normal(len(v)) for k, v in cols.items()}
+    path = tmp_path / "stepped.csv"
+    write_csv(path, ["omega", "z0"] + sweep_header(3), {"omega": om, "z0": z0, **cols})
+    res = fit_stepped_sine(passenger, read_stepped_sine(path), init=_start(passenger))
+    assert res.converged and res.optimizer == "lm (asymptotic)"
+    for n in NAMES:
+        assert abs(res.params[n] - float(getattr(passenger, n))) < 3 * res.stderr[n], n
+    assert abs(res.noise[str(path)]["x1"] / 1e-6 - 1) < 0.3
+    # through the CLI: the same JSON keys
+    from qcar_jax.cli import main
+
+    out = tmp_path / "ss.json"
+    assert (
+        main(
+            ["fit", "--stepped-sine", str(path), "--init", "k1=2.6e5", "--out", str(out), "--quiet"]
+        )
+        == 0
+    )
+    import json
+
+    doc = json.loads(out.read_text())
+    assert {"params", "stderr", "correlation", "loss", "rms_residual", "converged"} <= set(doc)
