@@ -123,9 +123,11 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--method",
-        choices=("asymptotic", "exact"),
-        default="asymptotic",
-        help="stepped-sine model: closed form (default) or exact periodic orbit",
+        choices=("auto", "asymptotic", "exact"),
+        default="auto",
+        help="stepped-sine model: auto (default: the closed form where its validity "
+        "diagnostic holds at every point, else exact), asymptotic (closed form; invalid "
+        "points left out) or exact (periodic orbits)",
     )
     add_vehicle_args(p)
     add_output_args(p)
