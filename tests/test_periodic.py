@@ -291,3 +291,58 @@ def test_sharded_over_four_cpu_devices_equals_unsharded(passenger, tmp_path):
     for k, a in (("cos", r.harmonics.cos), ("sin", r.harmonics.sin), ("mean", r.harmonics.mean)):
         np.testing.assert_allclose(s[k], a, rtol=0, atol=1e-14 * 0.01)
     np.testing.assert_allclose(s["floq"], r.max_floquet, rtol=1e-12)
+
+
+# ---------------------------------------------------------------------------
+# folds and jumps (light damping, strong forcing: the wheel-hop peak folds)
+# ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def folding(passenger):
+    from qcar_jax._continuation import continuation
+
+    car = passenger.replace(c2=100.0)
+    z0 = 0.004
+    return car, z0, continuation(car, z0, 50.0, 75.0, ds=0.3)
+
+
+@pytest.mark.slow
+def test_continuation_folds_and_stability(folding):
+    """Two folds; the middle branch between them is unstable (a multiplier leaves the
+    unit circle through +1 at each fold); compared with the multiple-scales folds."""
+    car, z0, b = folding
+    assert len(b.folds) == 2
+    i, j = sorted(b.folds)
+    assert np.all(b.stable[: i - 1]) and np.all(b.stable[j + 2 :])
+    assert np.all(~b.stable[i + 2 : j - 1]) and j - i > 4
+    np.testing.assert_allclose(b.max_floquet[[i, j]], 1.0, atol=0.05)
+    ms = pytest.importorskip("qcar_jax._multiple_scales")
+    fp = ms.fold_points(car, z0, mode=2)
+    assert bool(fp.exists)
+    # second-order multiple scales vs exact, at tire amplitudes up to ~20 z0 = 0.08 m
+    np.testing.assert_allclose(np.sort(b.fold_omega), np.sort(np.asarray(fp.omega)), rtol=0.03)
+
+
+@pytest.mark.slow
+def test_up_down_sweeps_show_hysteresis(folding):
+    from qcar_jax._continuation import sweep_up_down
+
+    car, z0, b = folding
+    lo, hi = np.sort(b.fold_omega)
+    om = np.linspace(55.0, 70.0, 61)
+    up, dn = sweep_up_down(car, om, z0)
+    a_up = np.hypot(up.harmonics.cos[:, 0, 0], up.harmonics.sin[:, 0, 0])
+    a_dn = np.hypot(dn.harmonics.cos[:, 0, 0], dn.harmonics.sin[:, 0, 0])
+    ok = np.asarray(up.converged & dn.converged)
+    outside = ok & ((om < lo - 0.3) | (om > hi + 0.3))
+    inside = ok & (om > lo + 0.3) & (om < hi - 0.3)
+    np.testing.assert_allclose(a_up[outside], a_dn[outside], rtol=1e-9)
+    assert inside.sum() >= 8 and np.all(a_dn[inside] > 2 * a_up[inside])  # two branches
+    assert np.all(np.asarray(up.stable)[inside]) and np.all(np.asarray(dn.stable)[inside])
+    # the up-sweep leaves the lower branch at the upper fold, the down-sweep the upper
+    # branch at the lower fold
+    jump_up = om[np.flatnonzero(np.asarray(up.converged) & (a_up > 0.5 * a_dn.max()))[0]]
+    jump_dn = om[np.flatnonzero(np.asarray(dn.converged) & (a_dn > 0.5 * a_dn.max()))[0]]
+    step = om[1] - om[0]
+    assert hi <= jump_up <= hi + 2 * step and lo - step <= jump_dn <= lo + step

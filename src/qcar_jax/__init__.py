@@ -47,6 +47,14 @@ from ._multiple_scales import frequency_response as frequency_response
 from ._multiple_scales import resonance_parameters as resonance_parameters
 from ._multiple_scales import response_curve as response_curve
 # --- exact periodic steady state and sweeps --------------------------------
+from ._continuation import Branch as Branch
+from ._continuation import continuation as continuation
+from ._continuation import sweep_up_down as sweep_up_down
+from ._periodic import HarmonicBalance as HarmonicBalance
+from ._periodic import PeriodicSteadyState as PeriodicSteadyState
+from ._periodic import Shooting as Shooting
+from ._periodic import periodic_steady_state as periodic_steady_state
+from ._sweep import exact_sweep as exact_sweep
 # --- tuning -----------------------------------------------------------------
 from ._metrics import METRIC_NAMES as METRIC_NAMES
 from ._metrics import Metrics as Metrics

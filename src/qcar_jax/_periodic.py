@@ -406,7 +406,7 @@ def _first_order_matrix(p: _Point, u1):
     return jnp.concatenate([top, bot], 0)
 
 
-def _expm(A, max_squarings: int = 24):
+def _expm(A, max_squarings: int = 16):
     """Matrix exponential of small matrices (..., n, n) by scaling and squaring with a
     degree-12 Taylor polynomial (|A / 2^s|_1 <= 1/2: truncation below 1e-14 relative).
     Matrix products only (no LAPACK call), so it batches and shards well."""
