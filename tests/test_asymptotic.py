@@ -381,6 +381,10 @@ def test_sweep_equals_pointwise(passenger):
         ri = jax.tree.map(lambda x, i=i: x[i], r)
         for a, b in zip(jax.tree.leaves(s), jax.tree.leaves(ri), strict=True):
             close(a, b)
+    # a length with no chunk-sized divisor takes the padded path
+    rp = asymptotic_sweep(passenger, om[:5003], 0.01)
+    for a, b in zip(jax.tree.leaves(rp), jax.tree.leaves(r), strict=True):
+        close(a, b[:5003])
     before = _sweep_jit._cache_size()
     asymptotic_sweep(passenger.replace(k1=2.1e5, mu1=-3e5), om, 0.02)
     assert _sweep_jit._cache_size() == before

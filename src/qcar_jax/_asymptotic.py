@@ -193,7 +193,9 @@ def _make_barrier(key):
     ``lax.cond`` whose two branches are both ``fn`` (so the value is exact whatever the
     predicate). XLA cannot fuse across it, so ``fn``'s outputs are materialised once
     instead of being recomputed inside every consumer, which XLA:CPU otherwise does and
-    which made the closed form ~10x slower. ``key`` is an unbatched scalar."""
+    which made the closed form ~3-10x slower. ``key`` is a scalar that XLA cannot
+    constant-fold (taken from the input frequencies: with a constant predicate XLA would
+    remove the conditional and the barrier with it)."""
     pred = jnp.asarray(key) > 0
 
     def barrier(fn, *args):
@@ -463,7 +465,7 @@ SWEEP_CHUNK = 2048
 def _sweep_jit(car, omegas, z0, tol, escape_tol, resonance_tol, *, order, about, chunk):
     n = omegas.shape[0]
     z0 = jnp.broadcast_to(jnp.asarray(z0, dtype=float), omegas.shape)
-    barrier = _make_barrier(car.m1)
+    barrier = _make_barrier(omegas[0])
 
     def run(om, zz):
         return _steady_state(
@@ -472,6 +474,10 @@ def _sweep_jit(car, omegas, z0, tol, escape_tol, resonance_tol, *, order, about,
 
     if n <= chunk:
         return run(omegas, z0)
+    # a chunk size dividing n avoids padding (and copying every output to drop the pad)
+    divisors = [d for d in range(chunk // 2, 2 * chunk + 1) if n % d == 0]
+    if divisors:
+        chunk = min(divisors, key=lambda d: abs(d - chunk))
     n_chunks = -(-n // chunk)
     pad = n_chunks * chunk - n
     # pad with a copy of the last frequency (finite, harmless), dropped afterwards
@@ -480,7 +486,9 @@ def _sweep_jit(car, omegas, z0, tol, escape_tol, resonance_tol, *, order, about,
     out = jax.lax.map(
         lambda a: run(a[0], a[1]), (om.reshape(n_chunks, chunk), zz.reshape(n_chunks, chunk))
     )
-    out = jax.tree.map(lambda a: a.reshape((n_chunks * chunk,) + a.shape[2:])[:n], out)
+    out = jax.tree.map(lambda a: a.reshape((n_chunks * chunk,) + a.shape[2:]), out)
+    if pad:
+        out = jax.tree.map(lambda a: a[:n], out)
     return eqx.tree_at(lambda r: (r.omega, r.z0), out, (omegas, z0))
 
 
