@@ -79,6 +79,7 @@ def test_noise_free_recovery_from_30pc_off(passenger, clean):
     np.testing.assert_allclose(est, _truth(passenger), rtol=2e-6)
 
 
+@pytest.mark.slow
 def test_noisy_fit_within_three_stderr_and_monte_carlo(passenger, clean):
     """1 % noise on z and every channel: the truth within 3 reported standard
     errors, and the reported (sandwich) standard errors match the scatter of
@@ -104,6 +105,7 @@ def test_noisy_fit_within_three_stderr_and_monte_carlo(passenger, clean):
     assert c[0, 3] > 0.8  # k1 and mu1 are strongly correlated
 
 
+@pytest.mark.slow
 def test_cramer_rao_matches_monte_carlo_with_exact_input(passenger, clean):
     """With the exact (analytic) ground input the residuals are white
     measurement noise, and the Cramér-Rao bound H^-1 is the scatter."""
@@ -195,6 +197,7 @@ def test_multi_log_information_adds(passenger, clean):
     assert all(joint.stderr[n] < min(fa.stderr[n], fb.stderr[n]) for n in NAMES)
 
 
+@pytest.mark.slow
 def test_fleet_equals_vehicle_by_vehicle(passenger):
     """Three vehicles, logs of different lengths (padded in the batch), fitted
     in one vmapped call: the same numbers as fitting each alone."""
