@@ -9,7 +9,7 @@ the scatter of the estimates with the reported standard errors (sandwich
 estimator, z-noise included) and with the Cramér-Rao bound (measurement noise
 only), and the bias before and after the errors-in-variables correction.
 
-Writes figures to --out-dir (default experiments/out) and prints a table;
+Writes figures to --out-dir (default out/identify_from_logs, git-ignored) and prints a table;
 the last line is a JSON summary. Run: python experiments/identify_from_logs.py
 """
 
@@ -49,7 +49,9 @@ def noisy(truth, t, seed):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out-dir", default=str(Path(__file__).parent / "out"))
+    ap.add_argument(
+        "--out-dir", default=str(Path(__file__).resolve().parents[1] / "out" / "identify_from_logs")
+    )
     ap.add_argument("--mc", type=int, default=20, help="Monte-Carlo realisations per log")
     args = ap.parse_args()
     out_dir = Path(args.out_dir)
