@@ -9,7 +9,7 @@ interval, chosen from the start's wheel-hop frequency), so the model is
 evaluated exactly at the sample times and never steps across a spline knot.
 A Diffrax path (``integrator="diffrax"``: ``diffeqsolve`` with
 ``StepTo`` on the same grid, ``SaveAt(ts=t)``, forward-mode adjoint) gives
-the same numbers; it is ~10-20x slower for this 4-state system on CPU
+the same numbers; it is ~20-30x slower per Jacobian for this 4-state system on CPU
 (`experiments/bench_fit.py` measures both), so it is not the default.
 
 Loss: for each log and measured channel c, residuals r = (model + offset_c -
