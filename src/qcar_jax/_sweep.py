@@ -20,7 +20,6 @@ import math
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
@@ -179,19 +178,3 @@ def _host_floquet(r: PeriodicSteadyState) -> PeriodicSteadyState:
     with np.errstate(invalid="ignore"):
         stable = conv & (maxf < 1.0)
     return eqx.tree_at(lambda t: (t.floquet, t.max_floquet, t.stable), r, (mult, maxf, stable))
-
-
-def sweep_arrays(res: PeriodicSteadyState) -> dict[str, np.ndarray]:
-    """Flat {name: array} view of a 1-D sweep result (for files and plots)."""
-    return {
-        "omega": np.asarray(res.omega),
-        "converged": np.asarray(res.converged),
-        "stable": np.asarray(res.stable),
-        "max_floquet": np.asarray(res.max_floquet),
-        "tire_tension": np.asarray(res.tire_tension),
-        "escaped": np.asarray(res.escaped),
-    }
-
-
-def _as_jnp(res):
-    return jax.tree.map(jnp.asarray, res)
