@@ -98,16 +98,24 @@ def read_table(
                 f"{what} {str(path)!r}: unknown column(s) {', '.join(other)} "
                 f"(allowed: {', '.join(sorted(ok))}; use --ignore to skip columns)"
             )
+    check_columns(cols, f"{what} {str(path)!r}", row_offset=row_offset)
+    n = len(next(iter(cols.values()))) if cols else 0
+    if n < min_rows:
+        raise QcarInputError(f"{what} {str(path)!r}: {n} rows, need at least {min_rows}")
+    return cols
+
+
+def check_columns(cols: Mapping[str, np.ndarray], label: str, *, row_offset: int = 1) -> None:
+    """Every value finite (the error names row and column) and ``t``, if present,
+    strictly increasing. ``label`` starts each message; rows count from
+    ``row_offset`` (1 for a CSV's first row after the header)."""
     for k, v in cols.items():
         bad = np.flatnonzero(~np.isfinite(v))
         if bad.size:
             raise QcarInputError(
-                f"{what} {str(path)!r}: row {bad[0] + row_offset}, column {k!r} is "
+                f"{label}: row {bad[0] + row_offset}, column {k!r} is "
                 f"{v[bad[0]]!r} (values must be finite)"
             )
-    n = len(next(iter(cols.values()))) if cols else 0
-    if n < min_rows:
-        raise QcarInputError(f"{what} {str(path)!r}: {n} rows, need at least {min_rows}")
     if "t" in cols:
         dt = np.diff(cols["t"])
         bad = np.flatnonzero(dt <= 0)
@@ -115,10 +123,9 @@ def read_table(
             r = bad[0] + 1 + row_offset
             kind = "duplicate" if dt[bad[0]] == 0 else "decreasing"
             raise QcarInputError(
-                f"{what} {str(path)!r}: times must be strictly increasing; row {r} has a "
+                f"{label}: times must be strictly increasing; row {r} has a "
                 f"{kind} time t = {cols['t'][bad[0] + 1]!r}"
             )
-    return cols
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:

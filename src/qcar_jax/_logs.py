@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import QcarInputError
-from ._io import read_table
+from ._io import check_columns, read_table
 
 CHANNELS = ("x1", "x2", "dx1", "dx2", "s", "a1", "a2", "tire_force")
 """Measured channels a log may carry, in the canonical order."""
@@ -230,25 +230,10 @@ def make_log(
 
 def _check_columns(cols: dict, what: str, *, min_samples: int, row_offset: int) -> None:
     """Finite values (naming row and column), enough samples, increasing t."""
-    for k, v in cols.items():
-        bad = np.flatnonzero(~np.isfinite(v))
-        if bad.size:
-            raise QcarInputError(
-                f"{what}: row {bad[0] + row_offset}, column {k!r} is {v[bad[0]]!r} "
-                "(values must be finite)"
-            )
+    check_columns(cols, what, row_offset=row_offset)
     n = len(cols["t"])
     if n < min_samples:
         raise QcarInputError(f"{what}: too few samples ({n}); a fit needs at least {min_samples}")
-    dt = np.diff(cols["t"])
-    bad = np.flatnonzero(dt <= 0)
-    if bad.size:
-        r = bad[0] + 1 + row_offset
-        kind = "duplicate" if dt[bad[0]] == 0 else "decreasing"
-        raise QcarInputError(
-            f"{what}: times must be strictly increasing; row {r} has a {kind} time "
-            f"t = {cols['t'][bad[0] + 1]!r}"
-        )
 
 
 def _csv_vehicle(path: Path) -> str | None:
@@ -327,7 +312,6 @@ def read_log(
         cols = read_table(
             p, required=("t", "z"), allowed=CHANNELS, ignore=ignore, what="log", min_rows=1
         )
-        _check_columns(cols, what, min_samples=min_samples, row_offset=1)
         vehicle = _csv_vehicle(p)
     chans = {c: cols[c] for c in CHANNELS if c in cols}
     if not chans:
