@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+import qcar_jax as qj
 from qcar_jax import QuarterCar
 from qcar_jax._periodic import HarmonicBalance, Shooting, periodic_steady_state
 from qcar_jax._sweep import exact_sweep
@@ -346,3 +347,15 @@ def test_up_down_sweeps_show_hysteresis(folding):
     jump_dn = om[np.flatnonzero(np.asarray(dn.converged) & (a_dn > 0.5 * a_dn.max()))[0]]
     step = om[1] - om[0]
     assert hi <= jump_up <= hi + 2 * step and lo - step <= jump_dn <= lo + step
+
+
+def test_newton_start_equals_public_linear_response(passenger):
+    """The sweep's callback-free linear start is the library's linear response."""
+    from qcar_jax._periodic import linear_guess
+
+    om = jnp.array([3.0, 7.7, 30.0, 67.7, 140.0])
+    z0 = 0.01
+    h = jax.vmap(lambda w: linear_guess(passenger, w, z0))(om)
+    H = qj.linear_response(passenger, om) * z0
+    np.testing.assert_allclose(h.cos[:, :, 0], H.real, rtol=1e-13, atol=1e-18)
+    np.testing.assert_allclose(h.sin[:, :, 0], -H.imag, rtol=1e-13, atol=1e-18)

@@ -47,7 +47,6 @@ __all__ = [
     "HarmonicBalance",
     "PeriodicSteadyState",
     "Shooting",
-    "linear_response",
     "periodic_steady_state",
 ]
 
@@ -218,8 +217,11 @@ def _forcing(p: _Point):
     return p.amp * jnp.array([[p.m1 * om**2 - p.k2, p.c2 * om], [p.k2, -p.c2 * om]])
 
 
-def linear_response(car: QuarterCar, omega, z0, *, harmonics: int = 1) -> Harmonics:
-    """Exact steady state of the linearised system about equilibrium (order 1).
+def linear_guess(car: QuarterCar, omega, z0, *, harmonics: int = 1) -> Harmonics:
+    """Exact steady state of the linearised system about equilibrium (order 1), as the
+    Newton start. Same values as ``qcar_jax.linear_response(car, omega) * z0`` (the
+    public function), but computed from the callback-free `_point`, so that the sweep
+    program carries no ``eqx.error_if`` and can be persistently cached.
 
     Solves (Ke - omega^2 M + i omega C) X = F by a 2x2 complex solve; returns the
     `Harmonics` of xi [m] with only the first harmonic non-zero (``harmonics``
@@ -247,7 +249,7 @@ def _start_guess(car, omega, z0, H: int, order: int) -> Harmonics:
         if asymptotic_steady_state is not None:
             h = asymptotic_steady_state(car, omega, z0, order=order).harmonics
             return _pad_harmonics(h, H)
-    return linear_response(car, omega, z0, harmonics=H)
+    return linear_guess(car, omega, z0, harmonics=H)
 
 
 def _pad_harmonics(h: Harmonics, H: int) -> Harmonics:
