@@ -52,19 +52,6 @@ FIT_NAMES = ("k1", "k2", "c2", "mu1")
 _STATE_SCALE = (1e-3, 1e-3, 1e-2, 1e-2)  # m, m, m/s, m/s per unit of the nuisance
 
 
-def safe_equilibrium(car: QuarterCar):
-    """``(x1s, x2s, kappa, ok)`` like `QuarterCar.static_equilibrium`, without a
-    runtime check: ``ok`` is False (and the values finite but meaningless)
-    where k1^2 < 4 mu1 W. For use inside optimisers."""
-    W = (car.m1 + car.m2) * car.g
-    disc = car.k1**2 - 4.0 * car.mu1 * W
-    ok = disc > 0
-    kap = jnp.sqrt(jnp.where(ok, disc, car.k1**2))
-    x1s = -2.0 * W / (car.k1 + kap)
-    x2s = x1s - car.m2 * car.g / car.k2
-    return x1s, x2s, kap, ok
-
-
 # ---------------------------------------------------------------------------
 # The model on a log's sample grid
 # ---------------------------------------------------------------------------
@@ -263,7 +250,7 @@ def simulate_log(prob: Problem, car, dy0, k: int, *, z=None):
     lg, road = prob.logs[k], prob.roads[k]
     z = lg.z if z is None else z
     zst, zs = stage_inputs(lg.t, z, prob.n_valid[k], road, prob.substeps)
-    x1s, x2s, _, _ = safe_equilibrium(car)
+    x1s, x2s, _, _ = car.static_equilibrium_unchecked()
     y0 = jnp.stack([x1s + zs[0], x2s + zs[0], 0.0 * x1s, 0.0 * x1s]) + dy0
     if prob.integrator == "diffrax":
         ys = integrate_diffrax(car, y0, lg.t, z, prob.n_valid[k], road, prob.substeps)
@@ -278,7 +265,7 @@ def log_model(prob: Problem, u, k: int, *, z=None):
     dy0, off = per[k]
     ys, zs = simulate_log(prob, car, dy0, k, z=z)
     ch = model_channels(car, ys[:, 0], ys[:, 1], ys[:, 2], ys[:, 3], zs, prob.logs[k].channels)
-    _, _, _, ok = safe_equilibrium(car)
+    _, _, _, ok = car.static_equilibrium_unchecked()
     return ch + off, ok
 
 

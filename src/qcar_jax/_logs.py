@@ -381,9 +381,8 @@ def model_channels(car, xb1, x2, vb1, v2, z, channels: Iterable[str]):
     """Model values of ``channels`` from the absolute state (xb1, x2, vb1, v2)
     and the ground height z (arrays of one shape); stacked on a last axis."""
     from ._dynamics import accelerations
-    from ._fit import safe_equilibrium
 
-    x1s, x2s, _, _ = safe_equilibrium(car)
+    x1s, x2s, _, _ = car.static_equilibrium_unchecked()
     x1 = xb1 - z
     need_a = any(c in ("a1", "a2") for c in channels)
     if need_a:

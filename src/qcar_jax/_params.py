@@ -138,6 +138,20 @@ class QuarterCar(eqx.Module):
         x2s = x1s - self.m2 * self.g / self.k2
         return x1s, x2s, kap
 
+    def static_equilibrium_unchecked(self):
+        """``(x1s, x2s, kappa, ok)`` as `static_equilibrium`, without its runtime check.
+
+        No host callback, so it suits optimisers and persistently cached sweeps.
+        ``ok`` is False where no equilibrium exists (k1^2 < 4 mu1 W); there the
+        values are finite but meaningless (kappa taken as k1) and gradients stay finite.
+        """
+        disc = self.equilibrium_discriminant()
+        ok = disc >= 0
+        kap = jnp.sqrt(jnp.where(ok, disc, self.k1**2))
+        x1s = -2.0 * self.weight / (self.k1 + kap)
+        x2s = x1s - self.m2 * self.g / self.k2
+        return x1s, x2s, kap, ok
+
     def escape(self):
         """The cubic tire potential's saddle and well depth ``(saddle_x1, well_depth)``.
 

@@ -190,10 +190,9 @@ class _Point(eqx.Module):
 def _point(car: QuarterCar, omega, z0) -> _Point:
     omega = jnp.asarray(omega, dtype=float)
     z0 = jnp.asarray(z0, dtype=float)
-    W = (car.m1 + car.m2) * car.g
-    disc = car.k1**2 - 4.0 * car.mu1 * W
-    kap = jnp.sqrt(jnp.where(disc >= 0, disc, jnp.nan))
-    x1s = -2.0 * W / (car.k1 + kap)
+    x1s, _, kap, ok = car.static_equilibrium_unchecked()  # no host callback
+    kap = jnp.where(ok, kap, jnp.nan)
+    x1s = jnp.where(ok, x1s, jnp.nan)
     scale = jnp.where(z0 == 0, 1.0, z0)
     amp = z0 / scale
     mus = car.mu1 * scale
