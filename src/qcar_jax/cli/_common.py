@@ -19,10 +19,6 @@ class QcarArgumentParser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-class QcarInternalError(RuntimeError):
-    """A failure that is not the user's input (exit status 1)."""
-
-
 def setup_jax() -> None:
     """Enable float64 and JAX's persistent compilation cache for the CLI.
 
