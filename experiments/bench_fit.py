@@ -35,7 +35,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import qcar_jax as q  # noqa: E402
-from qcar_jax._fit import _res_jac, build_problem, residuals  # noqa: E402
+from qcar_jax.identify._fit import _res_jac, build_problem, residuals  # noqa: E402
 
 NAMES = ("k1", "k2", "c2", "mu1")
 SCIPY_LOG_S = 2.0  # the baseline is timed on a shorter log (and extrapolated)
@@ -168,7 +168,7 @@ def main():
     sA, sB = summarize(resA, car), summarize(resB, car)
     corrA = np.asarray(resA.correlation)[0, 3]
     corrB = np.asarray(resB.correlation)[0, 3]
-    from qcar_jax._uncertainty import fit_uncertainty
+    from qcar_jax.identify._uncertainty import fit_uncertainty
 
     cr = fit_uncertainty(resA.u, resA.problem, z_noise=False)["cov"]
     corrA_cr = cr[0, 3] / np.sqrt(cr[0, 0] * cr[3, 3])

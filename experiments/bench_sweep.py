@@ -39,8 +39,8 @@ import numpy as np  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
 from qcar_jax import QuarterCar  # noqa: E402
-from qcar_jax._periodic import Shooting  # noqa: E402
-from qcar_jax._sweep import exact_sweep  # noqa: E402
+from qcar_jax.steady._periodic import Shooting  # noqa: E402
+from qcar_jax.steady._sweep import exact_sweep  # noqa: E402
 
 Z0 = 0.01
 N = 1000
@@ -202,7 +202,7 @@ def main():
     res_sh, t_sh = timed(lambda: exact_sweep(car, OMEGAS, Z0, method=sh))
     t_sh_warm = timed(lambda: exact_sweep(car, OMEGAS, Z0, method=sh))[1]
 
-    from qcar_jax._asymptotic import asymptotic_sweep
+    from qcar_jax.steady._asymptotic import asymptotic_sweep
 
     asym, t_cf_cold = timed(lambda: jax.block_until_ready(asymptotic_sweep(car, OMEGAS, Z0)))
     _, t_cf = timed(lambda: jax.block_until_ready(asymptotic_sweep(car, OMEGAS + 1e-9, Z0)))

@@ -27,7 +27,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from qcar_jax import QuarterCar  # noqa: E402
-from qcar_jax._continuation import continuation, sweep_up_down  # noqa: E402
+from qcar_jax.steady._continuation import continuation, sweep_up_down  # noqa: E402
 
 
 def main():
@@ -51,7 +51,7 @@ def main():
 
     ms_folds = None
     try:
-        from qcar_jax._multiple_scales import fold_points
+        from qcar_jax.steady._multiple_scales import fold_points
 
         fp = fold_points(car, z0, mode=2)
         ms_folds = (np.asarray(fp.omega), np.asarray(fp.amplitude) / z0)

@@ -13,12 +13,12 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from qcar_jax import QuarterCar
-from qcar_jax._asymptotic import (
+from qcar_jax._errors import QcarInputError
+from qcar_jax.steady._asymptotic import (
     _sweep_jit,
     asymptotic_steady_state,
     asymptotic_sweep,
 )
-from qcar_jax._errors import QcarInputError
 
 
 def _static(p):

@@ -13,8 +13,8 @@ import optimistix as optx
 import pytest
 
 from qcar_jax import Chirp, QcarInputError, fit, fit_fleet, make_log, simulate, synthetic_log
-from qcar_jax._fit import _res_jac, build_problem, log_residuals, residuals
-from qcar_jax._uncertainty import _z_products
+from qcar_jax.identify._fit import _res_jac, build_problem, log_residuals, residuals
+from qcar_jax.identify._uncertainty import _z_products
 
 T = np.arange(1201) * 2.5e-3  # 3 s at 400 Hz
 ROAD = Chirp(z0=0.01, f0=0.5, f1=10.0, length_s=3.0)
@@ -51,7 +51,7 @@ def test_rk4_model_matches_reference_simulation(passenger, clean):
     """The fit's lean RK4 model and its Diffrax twin against an adaptive Tsit5
     run at rtol 1e-11: to 1e-7 on the analytic road; driven by the spline of
     the sampled z, to the spline's interpolation error (~(omega h)^4/384)."""
-    from qcar_jax._fit import log_model
+    from qcar_jax.identify._fit import log_model
 
     log = make_log(T, clean["z"], {c: clean[c] for c in CH})
     model_fn = jax.jit(lambda p: log_model(p, jnp.zeros(4), 0))
@@ -316,9 +316,9 @@ def test_stepped_sine_fit_from_exact_orbits(passenger, tmp_path):
     fit from a 30 % wrong start recovers the truth within 3 standard errors, and
     the noise level from the residuals."""
     from qcar_jax._io import write_csv
-    from qcar_jax._periodic import periodic_steady_state
-    from qcar_jax._response import sweep_columns, sweep_header
-    from qcar_jax._stepped_sine import fit_stepped_sine, read_stepped_sine
+    from qcar_jax.identify._stepped_sine import fit_stepped_sine, read_stepped_sine
+    from qcar_jax.steady._harmonics import sweep_columns, sweep_header
+    from qcar_jax.steady._periodic import periodic_steady_state
 
     om = np.linspace(4.0, 120.0, 24)
     z0 = np.where(np.arange(24) % 2 == 0, 0.002, 0.004)

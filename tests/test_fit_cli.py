@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from qcar_jax import Chirp, synthetic_log
-from qcar_jax._logs import write_log
 from qcar_jax.cli import main
+from qcar_jax.identify._logs import write_log
 
 T = np.arange(1201) * 2.5e-3
 ROAD = Chirp(z0=0.01, f0=0.5, f1=10.0, length_s=3.0)
@@ -123,7 +123,7 @@ def test_checkpoint_resume_via_cli(logs, tmp_path, capsys):
 
 
 def test_interrupt_leaves_no_output(logs, tmp_path, capsys, monkeypatch):
-    import qcar_jax._fit as F
+    import qcar_jax.identify._fit as F
 
     def boom(*a, **k):
         raise KeyboardInterrupt

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from qcar_jax import Chirp, QcarInputError, estimate_noise, make_log, read_log, simulate
-from qcar_jax._fit import masked_spline_second_derivatives
-from qcar_jax._fleet import pad_log
-from qcar_jax._logs import CHANNELS, check_same_vehicle, synthetic_log, write_log
-from qcar_jax._roads import natural_spline_second_derivatives
+from qcar_jax.identify._fit import masked_spline_second_derivatives
+from qcar_jax.identify._fleet import pad_log
+from qcar_jax.identify._logs import CHANNELS, check_same_vehicle, synthetic_log, write_log
+from qcar_jax.model._roads import natural_spline_second_derivatives
 
 T = np.arange(301) * 5e-3
 

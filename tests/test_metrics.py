@@ -9,15 +9,15 @@ import pytest
 
 from qcar_jax import ISO8608, QuarterCar
 from qcar_jax._errors import QcarInputError
-from qcar_jax._metrics import (
+from qcar_jax.ride._metrics import (
     METRIC_NAMES,
     comfort_optimal_damping,
     road_metrics,
     simulated_metrics,
     white_noise_metrics,
 )
-from qcar_jax._spectral import RoadSpectrum, response_statistics
-from qcar_jax._weighting import (
+from qcar_jax.ride._spectral import RoadSpectrum, response_statistics
+from qcar_jax.ride._weighting import (
     wk_filter_samples,
     wk_gain,
     wk_response,

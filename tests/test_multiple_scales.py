@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from qcar_jax._multiple_scales import (
+from qcar_jax.steady._multiple_scales import (
     CUSP_R,
     backbone,
     fold_points,

@@ -18,8 +18,8 @@ from scipy.integrate import solve_ivp
 
 import qcar_jax as qj
 from qcar_jax import QuarterCar
-from qcar_jax._periodic import HarmonicBalance, Shooting, periodic_steady_state
-from qcar_jax._sweep import exact_sweep
+from qcar_jax.steady._periodic import HarmonicBalance, Shooting, periodic_steady_state
+from qcar_jax.steady._sweep import exact_sweep
 
 H = 8
 CHUNK = 16
@@ -201,7 +201,7 @@ def test_linear_floquet_and_response(passenger):
 def test_closed_form_order_slopes(passenger):
     """At small z0 the closed form of order N differs from the exact solution by
     O(z0^(N+1)): regress log(error) on log(z0)."""
-    asym = pytest.importorskip("qcar_jax._asymptotic")
+    asym = pytest.importorskip("qcar_jax.steady._asymptotic")
     z0s = np.geomspace(2e-4, 2e-3, 4)
     om = 30.0
     ex = sweep(passenger, np.full(4, om), z0s)
@@ -266,7 +266,7 @@ _SHARD_SCRIPT = textwrap.dedent(
     import sys, jax, numpy as np
     jax.config.update("jax_enable_x64", True)
     from qcar_jax import QuarterCar
-    from qcar_jax._sweep import exact_sweep
+    from qcar_jax.steady._sweep import exact_sweep
     assert len(jax.devices()) == 4, jax.devices()
     om = np.linspace(2.0, 150.0, 37)
     r = exact_sweep(QuarterCar.preset("passenger"), om, 0.01, harmonics=8, chunk_size=16)
@@ -301,7 +301,7 @@ def test_sharded_over_four_cpu_devices_equals_unsharded(passenger, tmp_path):
 
 @pytest.fixture(scope="module")
 def folding(passenger):
-    from qcar_jax._continuation import continuation
+    from qcar_jax.steady._continuation import continuation
 
     car = passenger.replace(c2=100.0)
     z0 = 0.004
@@ -318,7 +318,7 @@ def test_continuation_folds_and_stability(folding):
     assert np.all(b.stable[: i - 1]) and np.all(b.stable[j + 2 :])
     assert np.all(~b.stable[i + 2 : j - 1]) and j - i > 4
     np.testing.assert_allclose(b.max_floquet[[i, j]], 1.0, atol=0.05)
-    ms = pytest.importorskip("qcar_jax._multiple_scales")
+    ms = pytest.importorskip("qcar_jax.steady._multiple_scales")
     fp = ms.fold_points(car, z0, mode=2)
     assert bool(fp.exists)
     # second-order multiple scales vs exact, at tire amplitudes up to ~20 z0 = 0.08 m
@@ -327,7 +327,7 @@ def test_continuation_folds_and_stability(folding):
 
 @pytest.mark.slow
 def test_up_down_sweeps_show_hysteresis(folding):
-    from qcar_jax._continuation import sweep_up_down
+    from qcar_jax.steady._continuation import sweep_up_down
 
     car, z0, b = folding
     lo, hi = np.sort(b.fold_omega)
@@ -351,7 +351,7 @@ def test_up_down_sweeps_show_hysteresis(folding):
 
 def test_newton_start_equals_public_linear_response(passenger):
     """The sweep's callback-free linear start is the library's linear response."""
-    from qcar_jax._periodic import linear_guess
+    from qcar_jax.steady._periodic import linear_guess
 
     om = jnp.array([3.0, 7.7, 30.0, 67.7, 140.0])
     z0 = 0.01

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from qcar_jax._io import read_table
-from qcar_jax._response import sweep_header
-from qcar_jax._sweep import exact_sweep
 from qcar_jax.cli import main
+from qcar_jax.steady._harmonics import sweep_header
+from qcar_jax.steady._sweep import exact_sweep
 
 GRID = "2:150:16"  # 16 points: the same compiled chunk in every exact test here
 EXACT_FLAGS = ["converged", "stable", "max_floquet", "tire_tension", "escaped"]
@@ -67,7 +67,7 @@ def test_exact_csv_header_and_values(tmp_path, capsys, passenger):
 
 
 def test_asymptotic_and_both_headers(tmp_path, capsys):
-    pytest.importorskip("qcar_jax._asymptotic")
+    pytest.importorskip("qcar_jax.steady._asymptotic")
     a = tmp_path / "a.csv"
     rc, _, err = run(
         [

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from qcar_jax import QuarterCar
-from qcar_jax._metrics import METRIC_NAMES
-from qcar_jax._spectral import RoadSpectrum
-from qcar_jax._tuning import tune
 from qcar_jax.cli import main
+from qcar_jax.ride._metrics import METRIC_NAMES
+from qcar_jax.ride._spectral import RoadSpectrum
+from qcar_jax.ride._tuning import tune
 
 ROAD = "iso8608:class=C,speed=20,seed=2,components=300"
 
@@ -53,7 +53,7 @@ def test_tune_cli_matches_library(run_ok):
     _, out, _ = run_ok
     d = json.loads(out.read_text())
     car = QuarterCar.preset("passenger")
-    from qcar_jax._roads import parse_road
+    from qcar_jax.model._roads import parse_road
 
     sp = RoadSpectrum.from_road(parse_road(ROAD))
     res = tune(car, sp, objective="weighted:0.6", max_travel=0.011)

@@ -12,9 +12,9 @@ import pytest
 
 from qcar_jax import QuarterCar
 from qcar_jax._errors import QcarInputError
-from qcar_jax._metrics import road_metrics
-from qcar_jax._spectral import RoadSpectrum
-from qcar_jax._tuning import (
+from qcar_jax.ride._metrics import road_metrics
+from qcar_jax.ride._spectral import RoadSpectrum
+from qcar_jax.ride._tuning import (
     make_problem,
     pareto_front,
     parse_objective,

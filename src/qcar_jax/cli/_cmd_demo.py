@@ -33,8 +33,8 @@ def register(sub) -> None:
 
 
 def run(args) -> None:
-    from .._normal_form import normal_form
-    from .._params import QuarterCar
+    from ..model._car import QuarterCar
+    from ..model._normal_form import normal_form
     from ._cmd_sweep import compute, plot_sweep, report_flags
 
     out_dir = Path(args.out_dir)

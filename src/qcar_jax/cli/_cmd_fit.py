@@ -157,8 +157,8 @@ def parse_assignments(text: str | None, what: str) -> dict[str, float]:
 
 
 def run(args) -> None:
-    from .._fit import FIT_NAMES, _parse_fit
     from .._io import write_json
+    from ..identify._fit import FIT_NAMES, _parse_fit
 
     t0 = time.perf_counter()
     check_output_path(args.out)
@@ -191,7 +191,7 @@ def run(args) -> None:
             raise QcarInputError(f"--noise {k}={v:g} must be >= 0")
 
     if args.stepped_sine:
-        from .._stepped_sine import fit_stepped_sine, read_stepped_sine
+        from ..identify._stepped_sine import fit_stepped_sine, read_stepped_sine
 
         data = [read_stepped_sine(p, sigma=noise or None) for p in args.logs]
         res = fit_stepped_sine(
@@ -204,7 +204,7 @@ def run(args) -> None:
         write_json(args.out, doc)
         return
 
-    from .._logs import read_log
+    from ..identify._logs import read_log
 
     ignore = [c.strip() for c in args.ignore.split(",") if c.strip()]
     bad_noise = sorted(set(noise) - {"z", "x1", "x2", "dx1", "dx2", "s", "a1", "a2", "tire_force"})
@@ -217,7 +217,7 @@ def run(args) -> None:
         logs.append(read_log(path, ignore=ignore, sigma=sig) if sig else lg0)
     road = None
     if args.road is not None:
-        from .._roads import parse_road
+        from ..model._roads import parse_road
 
         road = parse_road(args.road)
 
@@ -227,8 +227,8 @@ def run(args) -> None:
         write_json(args.out, doc)
         return
 
-    from .._fit import fit
     from .._progress import Progress
+    from ..identify._fit import fit
 
     optimizer = args.optimizer
     if optimizer == "gn":
@@ -275,7 +275,7 @@ def run(args) -> None:
 
 
 def _run_fleet(args, car, logs, fit_names, init, road) -> dict:
-    from .._fleet import fit_fleet
+    from ..identify._fleet import fit_fleet
 
     if args.optimizer != "lm":
         raise QcarInputError("--fleet uses the Levenberg-Marquardt optimizer (--optimizer lm)")
@@ -322,9 +322,9 @@ def plot_fit(res, logs, path: str) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from .._fit import fitted_channels
     from .._io import save_figure
-    from .._logs import CHANNEL_UNITS
+    from ..identify._fit import fitted_channels
+    from ..identify._logs import CHANNEL_UNITS
 
     rows = [(k, i, c) for k, lg in enumerate(logs) for i, c in enumerate(lg.channels)][:12]
     fig, axes = plt.subplots(

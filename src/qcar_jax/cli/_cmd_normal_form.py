@@ -31,7 +31,7 @@ def register(sub) -> None:
 
 def normal_form_dict(car, about: str) -> dict:
     """The FORMATS.md normal-form JSON object for ``car``."""
-    from .._normal_form import EIGENVECTOR_SCALING, normal_form
+    from ..model._normal_form import EIGENVECTOR_SCALING, normal_form
 
     nf = normal_form(car, about)
     saddle, depth = car.escape()
@@ -54,7 +54,7 @@ def normal_form_dict(car, about: str) -> dict:
         },
     }
     try:
-        from .._multiple_scales import backbone
+        from ..steady._multiple_scales import backbone
     except ImportError:  # closed-form module not present
         pass
     else:

@@ -20,7 +20,7 @@ def register(sub) -> None:
 
 
 def run(args) -> None:
-    from .._params import PARAM_NAMES, preset_table
+    from ..model._car import PARAM_NAMES, preset_table
 
     table = preset_table()
     if args.json:

@@ -72,7 +72,7 @@ def solver_by_name(name: str):
 def run(args) -> None:
     import diffrax
 
-    from .._simulate import SIMULATE_COLUMNS, simulate
+    from ..transient._simulate import SIMULATE_COLUMNS, simulate
 
     car = vehicle_from_args(args)
     road = road_from_args(args)

@@ -192,11 +192,11 @@ def compute(
     """Run the sweep(s); returns {"asym": result or None, "exact": result or None}."""
     out = {"asym": None, "exact": None}
     if method in ("asymptotic", "both"):
-        from .._asymptotic import asymptotic_sweep
+        from ..steady._asymptotic import asymptotic_sweep
 
         out["asym"] = asymptotic_sweep(car, np.asarray(omegas), z0, order=order)
     if method in ("exact", "both"):
-        from .._sweep import exact_sweep
+        from ..steady._sweep import exact_sweep
 
         out["exact"] = exact_sweep(
             car,
@@ -212,7 +212,7 @@ def compute(
 
 def sweep_table(omegas, results: dict, harmonics: int) -> tuple[list[str], dict]:
     """(header, columns) of the FORMATS.md sweep CSV."""
-    from .._response import sweep_columns, sweep_header
+    from ..steady._harmonics import sweep_columns, sweep_header
 
     both = results["asym"] is not None and results["exact"] is not None
     header, cols = ["omega"], {"omega": np.asarray(omegas, dtype=float)}

@@ -151,11 +151,11 @@ def run(args) -> None:
     import numpy as np
     import optax
 
-    from .._metrics import METRIC_NAMES, simulated_metrics
     from .._progress import Progress
-    from .._roads import ISO8608, parse_road
-    from .._spectral import RoadSpectrum
-    from .._tuning import (
+    from ..model._roads import ISO8608, parse_road
+    from ..ride._metrics import METRIC_NAMES, simulated_metrics
+    from ..ride._spectral import RoadSpectrum
+    from ..ride._tuning import (
         make_problem,
         pareto_front,
         parse_objective,
@@ -210,7 +210,7 @@ def run(args) -> None:
     stages = 2 + (n_pareto > 0) + (args.validate_t1 > 0) + args.sensitivities
     with Progress(stages, "qcar tune", quiet=args.quiet) as prog:
         prog.message("initial design metrics")
-        from .._metrics import road_metrics
+        from ..ride._metrics import road_metrics
 
         m_init = road_metrics(car, spectrum, method=args.method, nonlinear=not args.linear)
         prog.update(1)
@@ -293,7 +293,7 @@ def run(args) -> None:
     nm = len(res.constraint_names)
     lam = np.asarray(res.multipliers)
     act = np.asarray(res.active)
-    from .._tuning import _bound
+    from ..ride._tuning import _bound
 
     for i, n in enumerate(res.names):
         lo, hi = _bound(problem, i, "lo"), _bound(problem, i, "hi")

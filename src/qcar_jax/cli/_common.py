@@ -123,7 +123,7 @@ def add_output_args(p: argparse.ArgumentParser, default_out: str = "-") -> None:
 
 def vehicle_from_args(args):
     """The validated `QuarterCar` described by the vehicle options."""
-    from .._params import QuarterCar, validate
+    from ..model._car import QuarterCar, validate
 
     if args.preset is not None and args.params is not None:
         raise QcarInputError("give either --preset or --params, not both")
@@ -142,7 +142,7 @@ def vehicle_from_args(args):
 
 
 def road_from_args(args, *, required: bool = True):
-    from .._roads import parse_road
+    from ..model._roads import parse_road
 
     spec = getattr(args, "road", None)
     if spec is None:

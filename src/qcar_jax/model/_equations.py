@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ._params import QuarterCar
+from ._car import QuarterCar
 
 
 def accelerations(car: QuarterCar, xb1, x2, vb1, v2, z):

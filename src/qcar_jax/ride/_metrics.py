@@ -43,8 +43,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import ndtr
 
-from ._errors import QcarInputError
-from ._params import QuarterCar
+from .._errors import QcarInputError
+from ..model._car import QuarterCar
 from ._spectral import ResponseStatistics, RoadSpectrum, response_statistics
 from ._weighting import wk_filter_samples
 
@@ -235,7 +235,7 @@ def simulated_metrics(
     ``(Metrics, Metrics, Simulation)``. Raises `QcarInputError` if the tire
     escapes its potential well or the solver fails.
     """
-    from ._simulate import simulate
+    from ..transient._simulate import simulate
 
     if not (t1 > t_transient >= 0):
         raise QcarInputError(f"need t1 = {t1} > t_transient = {t_transient} >= 0")

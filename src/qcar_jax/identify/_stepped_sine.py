@@ -8,9 +8,9 @@ x2_mean, x2_c1, ...``) with one extra column ``z0`` [m]. Flag columns of the
 sweep CSV (``valid``, ``converged``, ``stable``, ``max_floquet``,
 ``tire_tension``) are accepted and ignored.
 
-The model is the closed form (`qcar_jax._asymptotic.asymptotic_steady_state`,
+The model is the closed form (`qcar_jax.steady._asymptotic.asymptotic_steady_state`,
 order max(3, H)) where its validity diagnostic allows, or the exact periodic
-orbit (`qcar_jax._periodic.periodic_steady_state`); ``method="auto"`` takes the
+orbit (`qcar_jax.steady._periodic.periodic_steady_state`); ``method="auto"`` takes the
 closed form when it is valid at every point at the start and at the optimum,
 and the exact orbit otherwise. Residuals (model - measured)/sigma per
 coefficient; sigma per channel (x1, x2) given, or estimated from the fit's
@@ -30,9 +30,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import QcarInputError
+from .._errors import QcarInputError
+from ..model._car import QuarterCar
 from ._fit import FIT_NAMES, FitResult, _parse_fit, _start_car, lm_host
-from ._params import QuarterCar
 
 FLAG_COLUMNS = ("valid", "converged", "stable", "max_floquet", "tire_tension")
 _COEF = re.compile(r"^(x1|x2)_(mean|c(\d+)|s(\d+))$")
@@ -59,7 +59,7 @@ class SteppedSine:
 
 def read_stepped_sine(path, *, sigma: Mapping[str, float] | None = None) -> SteppedSine:
     """Read a stepped-sine CSV (sweep CSV of FORMATS.md plus a ``z0`` column)."""
-    from ._io import read_table
+    from .._io import read_table
 
     cols = read_table(path, required=("omega", "z0"), allow_other=True, what="stepped-sine file")
     coef, other = [], []
@@ -113,12 +113,12 @@ def model_coefficients(
 ):
     """Model harmonics at one point, as the vector of ``columns``; and validity."""
     if method == "exact":
-        from ._periodic import periodic_steady_state
+        from ..steady._periodic import periodic_steady_state
 
         ss = periodic_steady_state(car, omega, z0, harmonics=harmonics)
         h, ok = ss.harmonics, ss.converged & ~ss.escaped
     else:
-        from ._asymptotic import asymptotic_steady_state
+        from ..steady._asymptotic import asymptotic_steady_state
 
         ss = asymptotic_steady_state(car, omega, z0, order=order)
         h, ok = ss.harmonics, ss.valid

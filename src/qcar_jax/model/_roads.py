@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import QcarInputError
+from .._errors import QcarInputError
 
 
 def _f(x):
@@ -267,7 +267,7 @@ def parse_road(spec: str) -> Road:
     if kind == "file":
         if not rest:
             raise QcarInputError("malformed road spec 'file:': missing path")
-        from ._io import read_table
+        from .._io import read_table
 
         cols = read_table(rest, required=("t", "z"), allow_other=True, what="road file")
         return Sampled.from_samples(cols["t"], cols["z"])

@@ -37,8 +37,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import QcarInputError
-from ._io import check_columns, read_table
+from .._errors import QcarInputError
+from .._io import check_columns, read_table
 
 CHANNELS = ("x1", "x2", "dx1", "dx2", "s", "a1", "a2", "tire_force")
 """Measured channels a log may carry, in the canonical order."""
@@ -354,7 +354,7 @@ def check_same_vehicle(logs: Iterable[Log]) -> str | None:
 def write_log(path: str | Path, log: Log) -> None:
     """Write a `Log` as a CSV (with a ``# vehicle:`` comment if it names one) or
     an .npz (with a ``vehicle`` string), atomically."""
-    from ._io import atomic_write_bytes, csv_text
+    from .._io import atomic_write_bytes, csv_text
 
     cols = log.columns()
     p = Path(path)
@@ -380,7 +380,7 @@ def write_log(path: str | Path, log: Log) -> None:
 def model_channels(car, xb1, x2, vb1, v2, z, channels: Iterable[str]):
     """Model values of ``channels`` from the absolute state (xb1, x2, vb1, v2)
     and the ground height z (arrays of one shape); stacked on a last axis."""
-    from ._dynamics import accelerations
+    from ..model._equations import accelerations
 
     x1s, x2s, _, _ = car.static_equilibrium_unchecked()
     x1 = xb1 - z
@@ -434,7 +434,7 @@ def synthetic_log(
     instead of estimating them. Returns ``(log, truth)`` with ``truth`` the
     noise-free {t, z, channel: samples}.
     """
-    from ._simulate import simulate
+    from ..transient._simulate import simulate
 
     t = np.asarray(t, dtype=float)
     channels = tuple(channels)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ._params import QuarterCar
+from ._car import QuarterCar
 
 
 def tire_stiffness(car: QuarterCar, about: str = "equilibrium"):

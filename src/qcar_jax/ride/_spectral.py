@@ -58,9 +58,9 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import QcarInputError
-from ._params import QuarterCar
-from ._roads import ISO8608, ISO8608_N0, iso8608_gd0
+from .._errors import QcarInputError
+from ..model._car import QuarterCar
+from ..model._roads import ISO8608, ISO8608_N0, iso8608_gd0
 from ._weighting import wk_state_space, wk_transfer
 
 METHODS = ("band", "white")

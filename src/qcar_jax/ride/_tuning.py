@@ -49,9 +49,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ._errors import QcarInputError
+from .._errors import QcarInputError
+from ..model._car import PARAM_NAMES, QuarterCar, validate
 from ._metrics import Metrics, road_metrics
-from ._params import PARAM_NAMES, QuarterCar, validate
 from ._spectral import METHODS, RoadSpectrum
 
 TUNABLE = ("k1", "k2", "c2", "mu1")

@@ -25,8 +25,8 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._errors import warn_if_float32
-from ._params import QuarterCar
+from .._errors import warn_if_float32
+from ._car import QuarterCar
 
 EIGENVECTOR_SCALING = (
     "columns of P scaled so that the suspension compression q1 - q2 is -1 in mode 1 "

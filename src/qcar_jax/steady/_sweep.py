@@ -24,9 +24,9 @@ import numpy as np
 from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from ._params import PARAM_NAMES, QuarterCar
+from .._progress import Progress
+from ..model._car import PARAM_NAMES, QuarterCar
 from ._periodic import PeriodicSteadyState, _default_method, _guess_vec, _hb_size, _solve
-from ._progress import Progress
 
 __all__ = ["exact_sweep", "sweep_mesh"]
 

@@ -22,7 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._params import QuarterCar
+from ..model._car import QuarterCar
+from ._harmonics import Harmonics
 from ._periodic import (
     HarmonicBalance,
     _from_vec,
@@ -33,7 +34,6 @@ from ._periodic import (
     _point,
     _solve,
 )
-from ._response import Harmonics
 
 __all__ = ["Branch", "continuation", "sweep_up_down"]
 

@@ -9,10 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from ._dynamics import accelerations, tire_force, vector_field
-from ._errors import QcarInputError, warn_if_float32
-from ._params import QuarterCar
-from ._roads import Road
+from .._errors import QcarInputError, warn_if_float32
+from ..model._car import QuarterCar
+from ..model._equations import accelerations, tire_force, vector_field
+from ..model._roads import Road
 
 SIMULATE_COLUMNS = (
     "t",

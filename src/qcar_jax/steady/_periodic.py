@@ -39,9 +39,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import warn_if_float32
-from ._params import QuarterCar
-from ._response import Harmonics
+from .._errors import warn_if_float32
+from ..model._car import QuarterCar
+from ._harmonics import Harmonics
 
 __all__ = [
     "HarmonicBalance",

@@ -40,11 +40,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._dynamics import accelerations
-from ._errors import QcarInputError, warn_if_float32
+from .._errors import QcarInputError, warn_if_float32
+from ..model._car import PARAM_NAMES, QuarterCar, validate
+from ..model._equations import accelerations
+from ..model._roads import Road, Sampled
 from ._logs import CHANNEL_UNITS, Log, check_same_vehicle, model_channels
-from ._params import PARAM_NAMES, QuarterCar, validate
-from ._roads import Road, Sampled
 
 FIT_NAMES = ("k1", "k2", "c2", "mu1")
 """Parameters `fit` can identify (masses and g are known)."""
@@ -60,7 +60,7 @@ _STATE_SCALE = (1e-3, 1e-3, 1e-2, 1e-2)  # m, m, m/s, m/s per unit of the nuisan
 def masked_spline_second_derivatives(t, z, n_valid):
     """Second derivatives of the natural cubic spline through the first
     ``n_valid`` samples (t, z); knots beyond (padding) get 0 and do not couple.
-    Equals `qcar_jax._roads.natural_spline_second_derivatives` when n_valid = N.
+    Equals `qcar_jax.model._roads.natural_spline_second_derivatives` when n_valid = N.
     Differentiable in z (JAX tridiagonal solve); ``n_valid`` may be traced."""
     n = t.shape[0]
     h = jnp.diff(t)
@@ -136,7 +136,7 @@ def integrate_diffrax(car, y0, t, z, n_valid, road, substeps, *, solver=None, ad
     """The same model through ``diffrax.diffeqsolve`` (``StepTo`` on the sample
     grid refined ``substeps`` times, ``SaveAt(ts=t)``; default Tsit5 and
     ``diffrax.ForwardMode()``, which supports ``jax.jacfwd``). Returns (N, 4)."""
-    from ._dynamics import vector_field
+    from ..model._equations import vector_field
 
     if road is None:
         road = Sampled(t=t, zk=z, m=masked_spline_second_derivatives(t, z, n_valid))
@@ -734,10 +734,10 @@ def fit(
             noise levels predict; True: always; False: never.
         z_noise: account for the noise of the measured z (which drives the
             model) in the standard errors (sandwich estimator, see
-            `qcar_jax._uncertainty`). Only for logs driven by their z.
+            `qcar_jax.identify._uncertainty`). Only for logs driven by their z.
         same_vehicle: fit logs that name different vehicles as one anyway.
         bias_correction: remove the first-order errors-in-variables bias that
-            the noise of the measured z causes (`qcar_jax._uncertainty.
+            the noise of the measured z causes (`qcar_jax.identify._uncertainty.
             input_noise_bias`; with ``z_noise``, for logs driven by their z).
         callback: ``callback(iteration, loss)`` after each iteration.
         checkpoint: file (.npz) to save the iterate to, atomically, as it goes;
@@ -920,7 +920,7 @@ def fit(
 
 def _apply_bias_correction(u, prob, r, J, unc, enabled, warnings, probes=16):
     """Correct the errors-in-variables bias due to the noise of z (see
-    `qcar_jax._uncertainty.input_noise_bias`); returns the new (u, r, J, unc,
+    `qcar_jax.identify._uncertainty.input_noise_bias`); returns the new (u, r, J, unc,
     {name: applied correction})."""
     from ._uncertainty import fit_uncertainty, input_noise_bias
 
@@ -1064,7 +1064,7 @@ def _fingerprint(fit, logs) -> str:
 def _save_checkpoint(path, prob, u, fit, logs, stage, iteration):
     import io
 
-    from ._io import atomic_write_bytes
+    from .._io import atomic_write_bytes
 
     car, _ = prob.unpack(u)
     params = np.array([float(getattr(car, n)) for n in fit])

@@ -3,7 +3,7 @@
 Each vehicle has its own parameters (and start); its logs are padded to a
 common length (padding has weight 0, and the spline of z is built on the real
 samples only, so padding changes nothing) and stacked into one batched
-`Problem`. The built-in Levenberg-Marquardt (`qcar_jax._fit.lm_solve`, the
+`Problem`. The built-in Levenberg-Marquardt (`qcar_jax.identify._fit.lm_solve`, the
 same update as the single-vehicle fit) runs as one ``lax.while_loop`` under
 ``jax.vmap``, inside ``jax.shard_map`` over a 1-D mesh of all devices (the
 batch is padded to a multiple of the device count), so each device runs its
@@ -21,7 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import QcarInputError
+from .._errors import QcarInputError
+from ..model._car import QuarterCar
 from ._fit import (
     FIT_NAMES,
     FitResult,
@@ -35,7 +36,6 @@ from ._fit import (
     lm_solve,
 )
 from ._logs import Log
-from ._params import QuarterCar
 
 
 def pad_log(log: Log, n: int) -> Log:

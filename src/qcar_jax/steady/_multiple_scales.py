@@ -37,8 +37,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._normal_form import normal_form
-from ._params import QuarterCar
+from ..model._car import QuarterCar
+from ..model._normal_form import normal_form
 
 #: r = F^2 |kappa| / (2 mu^3) above which the response curve folds (cusp value 4/(3 sqrt 3))
 CUSP_R = 4.0 / (3.0 * 3.0**0.5)

@@ -16,7 +16,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import QcarInputError, check
+from .._errors import QcarInputError, check
 
 PARAM_NAMES = ("m1", "m2", "k1", "k2", "c2", "mu1", "g")
 DEFAULT_G = 9.81

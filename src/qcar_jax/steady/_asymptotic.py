@@ -36,12 +36,12 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._errors import QcarInputError, warn_if_float32
-from ._linear import dynamic_stiffness, tire_stiffness
+from .._errors import QcarInputError, warn_if_float32
+from ..model._car import QuarterCar
+from ..model._linear import dynamic_stiffness, tire_stiffness
+from ..model._normal_form import _check_about, normal_form
+from ._harmonics import Harmonics
 from ._multiple_scales import resonance_parameters
-from ._normal_form import _check_about, normal_form
-from ._params import QuarterCar
-from ._response import Harmonics
 
 #: default validity thresholds (see `AsymptoticSteadyState`)
 DEFAULT_TOL = 0.1

@@ -1,0 +1,1 @@
+"""qcar_jax.model."""
