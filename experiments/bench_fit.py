@@ -35,7 +35,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import qcar_jax as q  # noqa: E402
-from qcar_jax.identify._fit import _res_jac, build_problem, residuals  # noqa: E402
+from qcar_jax.identify._problem import build_problem, residuals  # noqa: E402
+from qcar_jax.identify._problem import residuals_and_jacobian as _res_jac  # noqa: E402
 
 NAMES = ("k1", "k2", "c2", "mu1")
 SCIPY_LOG_S = 2.0  # the baseline is timed on a shorter log (and extrapolated)
@@ -214,7 +215,7 @@ def main():
             if integ == "diffrax" and label.startswith("grad"):
                 import diffrax
 
-                from qcar_jax import _fit as F
+                from qcar_jax.identify import _grid_model as F
 
                 # reverse mode needs a reverse-capable adjoint
                 orig = F.integrate_diffrax

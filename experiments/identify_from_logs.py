@@ -56,8 +56,6 @@ def main():
     args = ap.parse_args()
     out_dir = Path(args.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    from qcar_jax.cli._cmd_fit import plot_fit
-
     car = q.QuarterCar.preset("passenger")
     tv = np.array([float(getattr(car, n)) for n in NAMES])
     start = {n: float(getattr(car, n)) * OFF[n] for n in NAMES}
@@ -69,7 +67,7 @@ def main():
         log = noisy(truth, t, 0)
         res = q.fit(car, log, init=start)
         t_fit = time.perf_counter() - t0
-        plot_fit(res, [log], str(out_dir / f"fit_{name}.png"))
+        q.plot_fit(res, [log], str(out_dir / f"fit_{name}.png"))
         est, se = [], []
         raw = []
         se_cr = []

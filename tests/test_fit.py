@@ -13,8 +13,9 @@ import optimistix as optx
 import pytest
 
 from qcar_jax import Chirp, QcarInputError, fit, fit_fleet, make_log, simulate, synthetic_log
-from qcar_jax.identify._fit import _res_jac, build_problem, log_residuals, residuals
-from qcar_jax.identify._uncertainty import _z_products
+from qcar_jax.identify._problem import build_problem, log_residuals, residuals
+from qcar_jax.identify._problem import residuals_and_jacobian as _res_jac
+from qcar_jax.identify._uncertainty import z_products as _z_products
 
 T = np.arange(1201) * 2.5e-3  # 3 s at 400 Hz
 ROAD = Chirp(z0=0.01, f0=0.5, f1=10.0, length_s=3.0)
@@ -51,7 +52,7 @@ def test_rk4_model_matches_reference_simulation(passenger, clean):
     """The fit's lean RK4 model and its Diffrax twin against an adaptive Tsit5
     run at rtol 1e-11: to 1e-7 on the analytic road; driven by the spline of
     the sampled z, to the spline's interpolation error (~(omega h)^4/384)."""
-    from qcar_jax.identify._fit import log_model
+    from qcar_jax.identify._problem import log_model
 
     log = make_log(T, clean["z"], {c: clean[c] for c in CH})
     model_fn = jax.jit(lambda p: log_model(p, jnp.zeros(4), 0))
@@ -82,9 +83,10 @@ def test_noise_free_recovery_from_30pc_off(passenger, clean):
 @pytest.mark.slow
 def test_noisy_fit_within_three_stderr_and_monte_carlo(passenger, clean):
     """1 % noise on z and every channel: the truth within 3 reported standard
-    errors, and the reported (sandwich) standard errors match the scatter of
-    a small Monte Carlo within a factor 1.5; the Cramér-Rao bound alone is too
-    small (the noise of z drives the model)."""
+    errors, over 30 noise draws fitted from a 30 % wrong start (at least 90 % of
+    the draws for each parameter), and the reported (sandwich)
+    standard errors match the scatter of that Monte Carlo within a factor 1.5; the
+    Cramér-Rao bound alone is too small (the noise of z drives the model)."""
     start = _start(passenger)
     res = fit(passenger, _noisy(clean, 0), init=start)
     se = np.array([res.stderr[n] for n in NAMES])
@@ -94,12 +96,15 @@ def test_noisy_fit_within_three_stderr_and_monte_carlo(passenger, clean):
     assert np.all(np.abs(est - _truth(passenger)) < 3 * se)
     assert np.all(se >= se_cr) and se[0] > 1.5 * se_cr[0]
     ests, ses = [], []
-    for seed in range(1, 25):
-        r = fit(passenger, _noisy(clean, seed), continuation=False)
+    for seed in range(1, 31):
+        r = fit(passenger, _noisy(clean, seed), init=start, continuation=False)
+        assert r.converged, seed
         ests.append([r.params[n] for n in NAMES])
         ses.append([r.stderr[n] for n in NAMES])
     ratio = np.std(ests, axis=0, ddof=1) / np.mean(ses, axis=0)
     assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), ratio
+    within = np.mean(np.abs(np.array(ests) - _truth(passenger)) < 3 * np.array(ses), axis=0)
+    assert np.all(within >= 0.9), dict(zip(NAMES, within, strict=True))
     c = np.asarray(res.correlation)
     np.testing.assert_allclose(c, c.T, atol=1e-12)
     assert c[0, 3] > 0.8  # k1 and mu1 are strongly correlated
@@ -108,17 +113,21 @@ def test_noisy_fit_within_three_stderr_and_monte_carlo(passenger, clean):
 @pytest.mark.slow
 def test_cramer_rao_matches_monte_carlo_with_exact_input(passenger, clean):
     """With the exact (analytic) ground input the residuals are white
-    measurement noise, and the Cramér-Rao bound H^-1 is the scatter."""
+    measurement noise, and the Cramér-Rao bound H^-1 is the scatter of fits from
+    a 30 % wrong start (the reported standard error equals the bound here by
+    construction, as the z-noise term is skipped, so only the scatter tests it),
+    with the truth within 3 of them in at least 90 % of the draws."""
     ests, ses = [], []
     for seed in range(20):
-        r = fit(passenger, _noisy(clean, 100 + seed, channels=CH), roads=[ROAD], continuation=False)
+        log = _noisy(clean, 100 + seed, channels=CH)
+        r = fit(passenger, log, init=_start(passenger), roads=[ROAD], continuation=False)
+        assert r.converged, seed
         ests.append([r.params[n] for n in NAMES])
-        ses.append([r.stderr[n] for n in NAMES])
-        np.testing.assert_allclose(
-            [r.stderr[n] for n in NAMES], [r.stderr_cramer_rao[n] for n in NAMES]
-        )
+        ses.append([r.stderr_cramer_rao[n] for n in NAMES])
     ratio = np.std(ests, axis=0, ddof=1) / np.mean(ses, axis=0)
     assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), ratio
+    within = np.mean(np.abs(np.array(ests) - _truth(passenger)) < 3 * np.array(ses), axis=0)
+    assert np.all(within >= 0.9), dict(zip(NAMES, within, strict=True))
 
 
 def test_gradients_against_central_differences(passenger, clean):
@@ -214,7 +223,8 @@ def test_fleet_equals_vehicle_by_vehicle(passenger):
         for n in NAMES:
             assert abs(fr.params[n] / single.params[n] - 1) < 1e-7
             assert abs(fr.stderr[n] / single.stderr[n] - 1) < 1e-5
-            assert abs(fr.params[n] - float(getattr(car, n))) < 4 * fr.stderr[n]
+            # within 3 standard errors, as everywhere else (not 4)
+            assert abs(fr.params[n] - float(getattr(car, n))) < 3 * fr.stderr[n], n
         assert fr.converged
 
 
@@ -317,7 +327,7 @@ def test_stepped_sine_fit_from_exact_orbits(passenger, tmp_path):
     the noise level from the residuals."""
     from qcar_jax._io import write_csv
     from qcar_jax.identify._stepped_sine import fit_stepped_sine, read_stepped_sine
-    from qcar_jax.steady._harmonics import sweep_columns, sweep_header
+    from qcar_jax.report import sweep_columns, sweep_header
     from qcar_jax.steady._periodic import periodic_steady_state
 
     om = np.linspace(4.0, 120.0, 24)

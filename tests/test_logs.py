@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 
 from qcar_jax import Chirp, QcarInputError, estimate_noise, make_log, read_log, simulate
-from qcar_jax.identify._fit import masked_spline_second_derivatives
 from qcar_jax.identify._fleet import pad_log
 from qcar_jax.identify._logs import CHANNELS, check_same_vehicle, synthetic_log, write_log
-from qcar_jax.model._roads import natural_spline_second_derivatives
+from qcar_jax.model._spline import natural_spline_second_derivatives
 
 T = np.arange(301) * 5e-3
 
@@ -122,10 +121,10 @@ def test_masked_spline_matches_natural_spline_and_ignores_padding():
     t = jnp.asarray(np.cumsum(rng.uniform(0.5, 1.5, 40)))
     z = jnp.asarray(rng.standard_normal(40))
     m_ref = natural_spline_second_derivatives(t, z)
-    np.testing.assert_allclose(masked_spline_second_derivatives(t, z, 40), m_ref, atol=1e-12)
+    np.testing.assert_allclose(natural_spline_second_derivatives(t, z, 40), m_ref, atol=1e-12)
     lg = make_log(t, z, {"a1": z})
     p = pad_log(lg, 55)
-    m_pad = masked_spline_second_derivatives(p.t, p.z, 40)
+    m_pad = natural_spline_second_derivatives(p.t, p.z, 40)
     np.testing.assert_allclose(m_pad[:40], m_ref, atol=1e-12)
     assert np.all(np.asarray(m_pad[40:]) == 0) and np.all(np.asarray(p.weight[40:]) == 0)
 
@@ -146,6 +145,8 @@ def test_channels_match_simulate(passenger):
         "a1": sim.a1,
         "a2": sim.a2,
         "tire_force": sim.tire_force,
+        "v1": sim.v1,
+        "v2": sim.v2,
     }
     for c in CHANNELS:
         scale = float(np.max(np.abs(np.asarray(ref[c])))) + 1e-3

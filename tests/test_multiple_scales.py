@@ -250,6 +250,26 @@ def test_fold_points(passenger):
     # softening (kappa < 0): an upward sweep jumps up at the lower fold (lower frequency)
     assert k < 0 and float(fp.omega_up) == hi and float(fp.omega_down) == lo
     assert float(fp.amplitude[0]) > float(fp.amplitude[1])
-    # below the cusp forcing: no folds
-    z_small = z0 * np.sqrt(0.9 * CUSP_R / float(fp.r))
-    assert not bool(fold_points(car, z_small, mode=2).exists)
+    # The cusp, derived here from the frequency-response equation alone (not from the
+    # threshold that defines `exists`): d/du of its left side has a double root at
+    # sigma = sign(kappa) sqrt(3) mu, u = 2 sigma / (3 kappa), where F^2 = 8 mu^3 /
+    # (3 sqrt(3) |kappa|). 5 % below it (in F^2) no detuning has three roots (NumPy's
+    # cubic roots on a fine grid) and no folds are reported; 5 % above, a narrow band
+    # of three roots opens, folds are reported, and the package finds the three roots.
+    F2_cusp = 8 * mu**3 / (3 * np.sqrt(3) * abs(k))
+    sig = np.sign(k) * mu * np.linspace(0.0, 6.0, 6001)
+    for ratio, folds in ((0.95, False), (1.05, True)):
+        F2 = ratio * F2_cusp
+        three = []
+        for s in sig:
+            r = np.roots([k**2, -2 * s * k, s**2 + mu**2, -F2])
+            real = r.real[np.abs(r.imag) < 1e-9 * np.abs(r)]
+            if np.sum(real > 0) == 3:
+                three.append(s)
+        assert bool(three) == folds, ratio
+        zr = np.sqrt(F2) / float(rp.forcing[1])
+        assert bool(fold_points(car, zr, mode=2).exists) == folds, ratio
+        if folds:
+            o = w + float(np.median(three))
+            got = frequency_response(car, o, zr, mode=2)[0]
+            assert int(np.sum(np.isfinite(np.asarray(got)))) == 3

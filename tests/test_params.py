@@ -40,11 +40,18 @@ def test_no_equilibrium_rejected():
     with pytest.raises(qj.QcarInputError, match=r"no static equilibrium.*mu1 must be <= "):
         qj.validate(car.replace(mu1=lim * 1.0001))
     qj.validate(car.replace(mu1=lim * 0.9999))
-    # inside jit the equilibrium carries a runtime check instead of a silent NaN
+    # inside jit the public entry points carry a runtime check instead of a silent NaN
     with pytest.raises(Exception, match="no static equilibrium"):
-        jax.jit(lambda c: c.static_equilibrium()[0])(
+        jax.jit(lambda c: qj.normal_form(c).static[0])(
             car.replace(mu1=lim * 1.01)
         ).block_until_ready()
+    # the physics itself is pure: NaN and a flag, finite gradients
+    bad = car.replace(mu1=lim * 1.01)
+    assert np.all(np.isnan(np.asarray(jax.jit(lambda c: c.static_equilibrium())(bad))))
+    assert not bool(bad.equilibrium_exists()) and bool(car.equilibrium_exists())
+    assert float(car.mu1_limit()) == lim
+    g = jax.grad(lambda c: jnp.nansum(jnp.stack(c.static_equilibrium())))(bad)
+    assert all(np.isfinite(float(x)) for x in jax.tree_util.tree_leaves(g))
 
 
 def test_passenger_frequencies_and_escape(passenger):

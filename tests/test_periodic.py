@@ -242,7 +242,11 @@ def test_scalar_api_jit_vmap_matches_sweep(passenger):
     s = sweep(passenger, np.asarray(om), 0.01)
     np.testing.assert_allclose(np.asarray(r.harmonics.cos), s.harmonics.cos, atol=1e-15)
     assert r.floquet.shape == (2, 4) and r.floquet.dtype == jnp.complex128
-    assert isinstance(HarmonicBalance(), HarmonicBalance)
+    # the default method is harmonic balance: bit for bit its explicit result, by
+    # instance and by name (shooting would differ at ~1e-13 z0)
+    for m in (HarmonicBalance(), "harmonic-balance"):
+        e = sweep(passenger, np.asarray(om), 0.01, method=m)
+        np.testing.assert_array_equal(e.harmonics.cos, s.harmonics.cos)
 
 
 def test_batched_vehicles_and_grid(passenger):

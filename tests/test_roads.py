@@ -31,6 +31,22 @@ def test_derivatives_consistent(name):
         assert float(zdd) == pytest.approx(float(zdd_ad), rel=1e-12, abs=1e-12)
 
 
+def test_roads_follow_the_abstract_final_pattern():
+    """Equinox's abstract/final pattern: the base is abstract, every concrete road
+    final (never subclassed), and the base's concrete ``z`` never overridden."""
+    with pytest.raises(TypeError, match="abstract"):
+        qj.Road()
+    assert qj.Road is qj.AbstractRoad
+    concrete = {qj.Harmonic, qj.Bump, qj.Chirp, qj.ISO8608, qj.Sampled}
+    assert set(qj.AbstractRoad.__subclasses__()) == concrete
+    for cls in concrete:
+        assert not cls.__abstractmethods__ and getattr(cls, "__final__", False)
+        assert not cls.__subclasses__() and cls.z is qj.AbstractRoad.z
+    for road in ROADS.values():
+        assert isinstance(road, qj.Road)
+        assert float(road.z(0.37)) == float(road(jnp.asarray(0.37))[0])
+
+
 def test_chirp_instantaneous_frequency():
     road = ROADS["chirp"]
     # phase derivative / 2 pi = f0 (f1/f0)^(t/T)

@@ -11,7 +11,7 @@ import pytest
 
 from qcar_jax._io import read_table
 from qcar_jax.cli import main
-from qcar_jax.steady._harmonics import sweep_header
+from qcar_jax.report import sweep_header
 from qcar_jax.steady._sweep import exact_sweep
 
 GRID = "2:150:16"  # 16 points: the same compiled chunk in every exact test here

@@ -33,76 +33,82 @@ def read_table(
     after the header), at least ``min_rows`` rows, and ``t`` (if present)
     strictly increasing. Columns in ``ignore`` are dropped.
     """
-    p = Path(path)
+    p, label = Path(path), f"{what} {str(path)!r}"
     if not p.is_file():
-        raise QcarInputError(f"{what} {str(path)!r} does not exist")
-    cols: dict[str, np.ndarray]
+        raise QcarInputError(f"{label} does not exist")
     if p.suffix.lower() == ".npz":
-        try:
-            with np.load(p, allow_pickle=False) as f:
-                cols = {k: np.asarray(f[k]) for k in f.files}
-        except Exception as e:  # noqa: BLE001 - any unreadable npz is a user error
-            raise QcarInputError(f"{what} {str(path)!r} is not a readable .npz: {e}") from e
-        for k, v in cols.items():
-            if v.ndim != 1:
-                raise QcarInputError(f"{what} {str(path)!r}: array {k!r} must be 1-D")
-        lens = {len(v) for v in cols.values()}
-        if len(lens) > 1:
-            raise QcarInputError(f"{what} {str(path)!r}: arrays have different lengths")
-        try:
-            cols = {k: v.astype(float) for k, v in cols.items()}
-        except (TypeError, ValueError) as e:
-            raise QcarInputError(f"{what} {str(path)!r}: non-numeric array ({e})") from e
-        row_offset = 0
+        cols, row_offset = read_npz_columns(p, label), 0
     else:
-        try:
-            text = p.read_text()
-        except (OSError, UnicodeDecodeError) as e:
-            raise QcarInputError(f"cannot read {what} {str(path)!r}: {e}") from e
-        lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-        if not lines:
-            raise QcarInputError(f"{what} {str(path)!r} is empty")
-        header = [h.strip() for h in lines[0].split(",")]
-        if len(set(header)) != len(header):
-            raise QcarInputError(f"{what} {str(path)!r}: duplicate column names in header")
-        data = np.empty((len(lines) - 1, len(header)))
-        for r, ln in enumerate(lines[1:], start=1):
-            fields = ln.split(",")
-            if len(fields) != len(header):
-                raise QcarInputError(
-                    f"{what} {str(path)!r}: row {r} has {len(fields)} fields, header has "
-                    f"{len(header)}"
-                )
-            for c, (name, s) in enumerate(zip(header, fields, strict=True)):
-                try:
-                    data[r - 1, c] = float(s)
-                except ValueError:
-                    raise QcarInputError(
-                        f"{what} {str(path)!r}: row {r}, column {name!r}: {s.strip()!r} is not "
-                        "a number"
-                    ) from None
-        cols = {h: data[:, i] for i, h in enumerate(header)}
-        row_offset = 1
+        cols, row_offset = read_csv_columns(p, label), 1
     ignore = set(ignore)
     cols = {k: v for k, v in cols.items() if k not in ignore}
     missing = [k for k in required if k not in cols]
     if missing:
-        raise QcarInputError(
-            f"{what} {str(path)!r}: missing required column(s) {', '.join(missing)}"
-        )
+        raise QcarInputError(f"{label}: missing required column(s) {', '.join(missing)}")
     if not allow_other:
         ok = set(required) | set(allowed or ())
         other = sorted(set(cols) - ok)
         if other:
             raise QcarInputError(
-                f"{what} {str(path)!r}: unknown column(s) {', '.join(other)} "
+                f"{label}: unknown column(s) {', '.join(other)} "
                 f"(allowed: {', '.join(sorted(ok))}; use --ignore to skip columns)"
             )
-    check_columns(cols, f"{what} {str(path)!r}", row_offset=row_offset)
+    check_columns(cols, label, row_offset=row_offset)
     n = len(next(iter(cols.values()))) if cols else 0
     if n < min_rows:
-        raise QcarInputError(f"{what} {str(path)!r}: {n} rows, need at least {min_rows}")
+        raise QcarInputError(f"{label}: {n} rows, need at least {min_rows}")
     return cols
+
+
+def read_npz_columns(path: Path, label: str) -> dict[str, np.ndarray]:
+    """The 1-D arrays of an .npz file, of one length, as float columns.
+    ``label`` (e.g. "log 'a.npz'") starts each error message."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            cols = {k: np.asarray(f[k]) for k in f.files}
+    except Exception as e:  # noqa: BLE001 - any unreadable npz is a user error
+        raise QcarInputError(f"{label} is not a readable .npz: {e}") from e
+    for k, v in cols.items():
+        if v.ndim != 1:
+            raise QcarInputError(f"{label}: array {k!r} must be 1-D")
+    lens = {len(v) for v in cols.values()}
+    if len(lens) > 1:
+        raise QcarInputError(f"{label}: arrays have different lengths")
+    try:
+        return {k: v.astype(float) for k, v in cols.items()}
+    except (TypeError, ValueError) as e:
+        raise QcarInputError(f"{label}: non-numeric array ({e})") from e
+
+
+def read_csv_columns(path: Path, label: str) -> dict[str, np.ndarray]:
+    """The columns of a CSV file with a header row (blank lines and lines starting
+    with ``#`` skipped), as float arrays; rows count from 1 after the header.
+    ``label`` starts each error message."""
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise QcarInputError(f"cannot read {label}: {e}") from e
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise QcarInputError(f"{label} is empty")
+    header = [h.strip() for h in lines[0].split(",")]
+    if len(set(header)) != len(header):
+        raise QcarInputError(f"{label}: duplicate column names in header")
+    data = np.empty((len(lines) - 1, len(header)))
+    for r, ln in enumerate(lines[1:], start=1):
+        fields = ln.split(",")
+        if len(fields) != len(header):
+            raise QcarInputError(
+                f"{label}: row {r} has {len(fields)} fields, header has {len(header)}"
+            )
+        for c, (name, s) in enumerate(zip(header, fields, strict=True)):
+            try:
+                data[r - 1, c] = float(s)
+            except ValueError:
+                raise QcarInputError(
+                    f"{label}: row {r}, column {name!r}: {s.strip()!r} is not a number"
+                ) from None
+    return {h: data[:, i] for i, h in enumerate(header)}
 
 
 def check_columns(cols: Mapping[str, np.ndarray], label: str, *, row_offset: int = 1) -> None:
@@ -114,7 +120,7 @@ def check_columns(cols: Mapping[str, np.ndarray], label: str, *, row_offset: int
         if bad.size:
             raise QcarInputError(
                 f"{label}: row {bad[0] + row_offset}, column {k!r} is "
-                f"{v[bad[0]]!r} (values must be finite)"
+                f"{float(v[bad[0]])} (values must be finite)"
             )
     if "t" in cols:
         dt = np.diff(cols["t"])
@@ -124,24 +130,33 @@ def check_columns(cols: Mapping[str, np.ndarray], label: str, *, row_offset: int
             kind = "duplicate" if dt[bad[0]] == 0 else "decreasing"
             raise QcarInputError(
                 f"{label}: times must be strictly increasing; row {r} has a "
-                f"{kind} time t = {cols['t'][bad[0] + 1]!r}"
+                f"{kind} time t = {float(cols['t'][bad[0] + 1])}"
             )
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temporary file in the same folder, then
-    rename). ``path == "-"`` writes to stdout."""
+    """Write ``data`` to ``path`` atomically: a temporary file in the folder of ``path``,
+    then a rename, so an interrupted or failed write leaves the old file or none. The file
+    gets the usual permissions (0666 less the umask, e.g. 0644), not the temporary file's
+    0600. ``path == "-"`` writes to stdout. `QcarInputError` if ``path`` is a folder, its
+    folder does not exist or cannot be written."""
     if str(path) == "-":
         sys.stdout.buffer.write(data)
         sys.stdout.flush()
         return
     p = Path(path)
+    if p.is_dir():
+        raise QcarInputError(f"output {str(p)!r} is a folder; give a file name")
     d = p.parent if str(p.parent) else Path(".")
     if not d.is_dir():
         raise QcarInputError(f"output folder {str(d)!r} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=d)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=d)
+    except OSError as e:
+        raise QcarInputError(f"cannot write {str(p)!r}: {e.strerror}") from e
     try:
         with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), 0o666 & ~current_umask())
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
@@ -152,6 +167,13 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         except OSError:
             pass
         raise
+
+
+def current_umask() -> int:
+    """The process's file-mode creation mask (read by setting it and restoring it)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:

@@ -1,4 +1,4 @@
-"""The ``qcar`` command line (see FORMATS.md).
+"""The ``qcar`` command line (docs/formats.md; conventions: docs/model.md).
 
 Each subcommand lives in its own module ``_cmd_<name>.py`` exposing
 ``register(subparsers)``, which adds a parser whose ``func(args)`` runs it.

@@ -6,7 +6,22 @@ import math
 import time
 
 from .._errors import QcarInputError
-from ._common import add_output_args, add_vehicle_args, check_output_path, vehicle_from_args, warn
+from .._io import write_json
+from .._progress import Progress
+from ..identify import _fit as fit_module
+from ..identify._fleet import fit_fleet
+from ..identify._logs import CHANNELS, read_log
+from ..identify._problem import FIT_NAMES, parse_fit_names
+from ..identify._stepped_sine import fit_stepped_sine, read_stepped_sine
+from ..report import fit_document, fleet_document, plot_fit
+from ._common import (
+    add_output_args,
+    add_vehicle_args,
+    check_output_path,
+    road_from_args,
+    vehicle_from_args,
+    warn,
+)
 
 FIT_DEFAULT = "k1,k2,c2,mu1"
 
@@ -17,8 +32,11 @@ def register(sub) -> None:
         help="identify k1, k2, c2, mu1 from measured logs (or stepped-sine data), to JSON",
         description=(
             "Fit the tire and suspension parameters to measurement logs (CSV or .npz; columns "
-            "t [s], z [m] and any of x1, x2, dx1, dx2, s [m], a1, a2 [m/s^2], tire_force [N]; "
-            "see FORMATS.md). Masses and g are known (--preset/--params/--m1...). Several logs "
+            "t [s], z [m] and any of x1, x2, dx1, dx2, s (or suspension_deflection) [m], v1, v2 "
+            "[m/s], a1, a2 [m/s^2], tire_force [N], so a `qcar simulate` CSV is a log; other "
+            "names through --columns; see docs/formats.md). The result's JSON can be given to "
+            "--params of every subcommand. Masses and g are known (--preset/--params/--m1...). "
+            "Several logs "
             "are one vehicle's and share the parameters; a CSV log names its vehicle in a "
             "'# vehicle: NAME' comment (an .npz in a 'vehicle' string). Standard errors "
             "include the noise of the measured z. With --stepped-sine, each FILE is a sweep "
@@ -26,6 +44,17 @@ def register(sub) -> None:
         ),
     )
     p.add_argument("logs", nargs="+", metavar="LOG", help="measurement log(s)")
+    _add_fit_options(p)
+    _add_data_options(p)
+    _add_model_options(p)
+    _add_run_options(p)
+    add_vehicle_args(p)
+    add_output_args(p)
+    p.set_defaults(func=run)
+
+
+def _add_fit_options(p) -> None:
+    """What to fit, from where, how far; the plot."""
     p.add_argument(
         "--fit",
         default=FIT_DEFAULT,
@@ -57,8 +86,19 @@ def register(sub) -> None:
         default=None,
         help="draw measured against fitted channels and the residuals",
     )
+
+
+def _add_data_options(p) -> None:
+    """Which log columns, a known road, noise levels."""
     p.add_argument(
         "--ignore", default="", metavar="COLS", help="comma-separated log columns to skip"
+    )
+    p.add_argument(
+        "--columns",
+        default="",
+        metavar="CH=COL,..",
+        help="read channel CH from the log column COL, e.g. a1=a1_abs,s=defl "
+        f"(channels: t, z, {', '.join(CHANNELS)})",
     )
     p.add_argument(
         "--road",
@@ -74,6 +114,10 @@ def register(sub) -> None:
         help="noise standard deviations (SI units) of z and channels, e.g. "
         "z=5e-5,a1=0.2 (default: estimated from the data)",
     )
+
+
+def _add_model_options(p) -> None:
+    """Unknowns besides the parameters, vehicles, the model integration."""
     p.add_argument(
         "--fit-initial-state",
         action="store_true",
@@ -109,6 +153,10 @@ def register(sub) -> None:
         default="rk4",
         help="model integration: lean RK4 scan (default) or diffrax.diffeqsolve",
     )
+
+
+def _add_run_options(p) -> None:
+    """Checkpoints; stepped-sine data and its model."""
     p.add_argument(
         "--checkpoint",
         metavar="FILE.npz",
@@ -129,9 +177,6 @@ def register(sub) -> None:
         "diagnostic holds at every point, else exact), asymptotic (closed form; invalid "
         "points left out) or exact (periodic orbits)",
     )
-    add_vehicle_args(p)
-    add_output_args(p)
-    p.set_defaults(func=run)
 
 
 def parse_assignments(text: str | None, what: str) -> dict[str, float]:
@@ -157,22 +202,45 @@ def parse_assignments(text: str | None, what: str) -> dict[str, float]:
 
 
 def run(args) -> None:
-    from .._io import write_json
-    from ..identify._fit import FIT_NAMES, _parse_fit
-
     t0 = time.perf_counter()
+    _check_run_args(args)
+    fit_names = parse_fit_names(args.fit)
+    init = _init_from_args(args.init, fit_names)
+    car = vehicle_from_args(args)
+    noise = parse_assignments(args.noise, "--noise")
+    for k, v in noise.items():
+        if v < 0:
+            raise QcarInputError(f"--noise {k}={v:g} must be >= 0")
+    if args.stepped_sine:
+        write_json(args.out, _run_stepped_sine(args, car, fit_names, init, noise, t0))
+        return
+    logs = _read_logs(args, noise)
+    road = road_from_args(args, required=False)
+    if args.fleet:
+        doc = _run_fleet(args, car, logs, fit_names, init, road)
+        doc["seconds"] = time.perf_counter() - t0
+        write_json(args.out, doc)
+        return
+    _run_fit(args, car, logs, fit_names, init, road, t0)
+
+
+def _check_run_args(args) -> None:
+    """The output paths and the counts, before any work."""
     check_output_path(args.out)
-    for path in (args.plot, args.checkpoint):
-        if path:
-            check_output_path(path)
+    check_output_path(args.plot, "--plot")
+    check_output_path(args.checkpoint, "--checkpoint")
+    parse_columns(args.columns)
     if args.resume and not args.checkpoint:
         raise QcarInputError("--resume needs --checkpoint FILE")
     if args.steps is not None and args.steps < 1:
         raise QcarInputError(f"--steps {args.steps} must be >= 1")
     if args.substeps is not None and args.substeps < 1:
         raise QcarInputError(f"--substeps {args.substeps} must be >= 1")
-    fit_names = _parse_fit(args.fit)
-    init = parse_assignments(args.init, "--init")
+
+
+def _init_from_args(text: str | None, fit_names) -> dict[str, float]:
+    """--init as {name: start value}, each name among the fitted ones."""
+    init = parse_assignments(text, "--init")
     bad = [k for k in init if k not in fit_names]
     if bad:
         extra = [k for k in bad if k not in FIT_NAMES]
@@ -184,52 +252,58 @@ def run(args) -> None:
                 else f"not in --fit {','.join(fit_names)} (set known values with --{bad[0]})"
             )
         )
-    car = vehicle_from_args(args)
-    noise = parse_assignments(args.noise, "--noise")
-    for k, v in noise.items():
-        if v < 0:
-            raise QcarInputError(f"--noise {k}={v:g} must be >= 0")
+    return init
 
-    if args.stepped_sine:
-        from ..identify._stepped_sine import fit_stepped_sine, read_stepped_sine
 
-        data = [read_stepped_sine(p, sigma=noise or None) for p in args.logs]
-        res = fit_stepped_sine(
-            car, data, fit=fit_names, init=init, method=args.method, steps=args.steps or 100
-        )
-        doc = res.to_json()
-        doc["seconds"] = time.perf_counter() - t0
-        for w in res.warnings:
-            warn(w)
-        write_json(args.out, doc)
-        return
+def _run_stepped_sine(args, car, fit_names, init, noise, t0) -> dict:
+    """The fit of stepped-sine files; prints its warnings, returns its JSON document."""
+    data = [read_stepped_sine(p, sigma=noise or None) for p in args.logs]
+    res = fit_stepped_sine(
+        car, data, fit=fit_names, init=init, method=args.method, steps=args.steps or 100
+    )
+    doc = fit_document(res, time.perf_counter() - t0)
+    for w in res.warnings:
+        warn(w)
+    return doc
 
-    from ..identify._logs import read_log
 
+def parse_columns(text: str) -> dict[str, str]:
+    """--columns 'a1=a1_abs,s=defl' as {channel: column} (QcarInputError naming the
+    bad entry: not CH=COL, an unknown channel, a channel or column given twice)."""
+    out: dict[str, str] = {}
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        ch, eq, col = (x.strip() for x in item.partition("="))
+        if not eq or not ch or not col:
+            raise QcarInputError(f"--columns {item!r} is not CHANNEL=COLUMN (e.g. a1=a1_abs)")
+        if ch not in ("t", "z") + CHANNELS:
+            raise QcarInputError(
+                f"--columns {item}: unknown channel {ch!r} (channels: t, z, {', '.join(CHANNELS)})"
+            )
+        if ch in out:
+            raise QcarInputError(f"--columns {item}: channel {ch} given twice")
+        if col in out.values():
+            raise QcarInputError(f"--columns {item}: column {col} given twice")
+        out[ch] = col
+    return out
+
+
+def _read_logs(args, noise: dict[str, float]) -> list:
+    """The logs of the command line, each with the --noise levels of its channels."""
     ignore = [c.strip() for c in args.ignore.split(",") if c.strip()]
-    bad_noise = sorted(set(noise) - {"z", "x1", "x2", "dx1", "dx2", "s", "a1", "a2", "tire_force"})
+    columns = parse_columns(args.columns)
+    bad_noise = sorted(set(noise) - {"z", *CHANNELS})
     if bad_noise:
         raise QcarInputError(f"--noise: unknown channel(s) {', '.join(bad_noise)}")
     logs = []
     for path in args.logs:
-        lg0 = read_log(path, ignore=ignore)
+        lg0 = read_log(path, ignore=ignore, columns=columns)
         sig = {k: v for k, v in noise.items() if k == "z" or k in lg0.channels}
-        logs.append(read_log(path, ignore=ignore, sigma=sig) if sig else lg0)
-    road = None
-    if args.road is not None:
-        from ..model._roads import parse_road
+        logs.append(read_log(path, ignore=ignore, sigma=sig, columns=columns) if sig else lg0)
+    return logs
 
-        road = parse_road(args.road)
 
-    if args.fleet:
-        doc = _run_fleet(args, car, logs, fit_names, init, road)
-        doc["seconds"] = time.perf_counter() - t0
-        write_json(args.out, doc)
-        return
-
-    from .._progress import Progress
-    from ..identify._fit import fit
-
+def _run_fit(args, car, logs, fit_names, init, road, t0) -> None:
+    """One vehicle's fit with progress; writes the JSON document and the plot."""
     optimizer = args.optimizer
     if optimizer == "gn":
         import optimistix as optx
@@ -242,7 +316,7 @@ def run(args) -> None:
         def cb(it, loss):
             prog.update(max(it - prog.n, 0), info=f"loss {loss:.6g}")
 
-        res = fit(
+        res = fit_module.fit(  # looked up when called (tests replace it)
             car,
             logs,
             fit=fit_names,
@@ -260,12 +334,7 @@ def run(args) -> None:
             checkpoint=args.checkpoint,
             resume=args.resume,
         )
-    doc = res.to_json()
-    doc["seconds"] = time.perf_counter() - t0
-    doc["logs"] = [lg.name for lg in logs]
-    vehicles = {lg.vehicle for lg in logs} - {None}
-    if vehicles:
-        doc["vehicle"] = sorted(vehicles)[0] if len(vehicles) == 1 else sorted(vehicles)
+    doc = fit_document(res, time.perf_counter() - t0, logs)
     for w in res.warnings:
         if not args.quiet:
             warn(w)
@@ -275,8 +344,8 @@ def run(args) -> None:
 
 
 def _run_fleet(args, car, logs, fit_names, init, road) -> dict:
-    from ..identify._fleet import fit_fleet
-
+    """Each named vehicle's logs fitted separately in one batched call; prints the
+    warnings (prefixed by the vehicle), returns the JSON document."""
     if args.optimizer != "lm":
         raise QcarInputError("--fleet uses the Levenberg-Marquardt optimizer (--optimizer lm)")
     if args.checkpoint or args.resume:
@@ -303,54 +372,8 @@ def _run_fleet(args, car, logs, fit_names, init, road) -> dict:
         z_noise=not args.no_z_noise,
         names=names,
     )
-    doc = {"fleet": {}}
     for n, r in zip(names, results, strict=True):
-        d = r.to_json()
-        d["logs"] = [lg.name for lg in groups[n]]
-        doc["fleet"][n] = d
         for w in r.warnings:
             if not args.quiet:
                 warn(f"{n}: {w}")
-    return doc
-
-
-def plot_fit(res, logs, path: str) -> None:
-    """Measured vs fitted channels (left) and residuals (right), per log and channel."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from .._io import save_figure
-    from ..identify._fit import fitted_channels
-    from ..identify._logs import CHANNEL_UNITS
-
-    rows = [(k, i, c) for k, lg in enumerate(logs) for i, c in enumerate(lg.channels)][:12]
-    fig, axes = plt.subplots(
-        len(rows), 2, figsize=(11, 1.9 * len(rows) + 0.6), sharex="col", squeeze=False
-    )
-    models = {}
-    for row, (k, i, c) in enumerate(rows):
-        if k not in models:
-            models[k] = fitted_channels(res, k)
-        lg = logs[k]
-        t = np.asarray(lg.t)
-        y = np.asarray(lg.y[:, i])
-        m = models[k][:, i]
-        ax, axr = axes[row]
-        ax.plot(t, y, ".", ms=1.5, color="0.5", label="measured")
-        ax.plot(t, m, "-", lw=0.8, color="C0", label="fitted")
-        unit = CHANNEL_UNITS.get(c, "")
-        ax.set_ylabel(f"{c} [{unit}]" + (f"\n{k}" if len(logs) > 1 else ""), fontsize=8)
-        axr.plot(t, y - m, lw=0.5, color="C3")
-        axr.axhline(0, color="k", lw=0.5)
-        axr.set_ylabel(f"residual [{unit}]", fontsize=8)
-        if row == 0:
-            ax.legend(loc="upper right", fontsize=7)
-    axes[-1][0].set_xlabel("t [s]")
-    axes[-1][1].set_xlabel("t [s]")
-    fitted = ", ".join(f"{n} = {res.params[n]:.5g} ± {res.stderr[n]:.2g}" for n in res.fit)
-    fig.suptitle(f"qcar fit: {fitted}", fontsize=9)
-    save_figure(fig, path)
-    plt.close(fig)
+    return fleet_document(names, results, [groups[n] for n in names])

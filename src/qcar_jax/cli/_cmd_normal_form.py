@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from .._io import write_json
+from ..report import normal_form_dict
 from ._common import add_output_args, add_vehicle_args, vehicle_from_args
 
 
@@ -27,40 +28,6 @@ def register(sub) -> None:
     add_vehicle_args(p)
     add_output_args(p)
     p.set_defaults(func=run)
-
-
-def normal_form_dict(car, about: str) -> dict:
-    """The FORMATS.md normal-form JSON object for ``car``."""
-    from ..model._normal_form import EIGENVECTOR_SCALING, normal_form
-
-    nf = normal_form(car, about)
-    saddle, depth = car.escape()
-    out = {
-        "params": car.to_dict(),
-        "about": about,
-        "static": {"x1": nf.static[0], "x2": nf.static[1], "kappa": nf.static[2]},
-        "omega": nf.omega,
-        "A": nf.A,
-        "P": nf.P,
-        "P_inv": nf.P_inv,
-        "eigenvector_scaling": EIGENVECTOR_SCALING,
-        "modal_damping": nf.modal_damping,
-        "quadratic": nf.quadratic,
-        "forcing": {
-            "z": nf.forcing_z,
-            "zdot": nf.forcing_zdot,
-            "zddot": nf.forcing_zddot,
-            "gravity": nf.gravity,
-        },
-    }
-    try:
-        from ..steady._multiple_scales import backbone
-    except ImportError:  # closed-form module not present
-        pass
-    else:
-        out["backbone"] = backbone(car, about)
-    out["escape"] = {"saddle_x1": saddle, "well_depth": depth}
-    return out
 
 
 def run(args) -> None:

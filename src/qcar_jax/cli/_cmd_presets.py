@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from .._io import atomic_write_text
+from ..model._car import PARAM_NAMES, preset_table
 from ._common import add_output_args
 
 
@@ -20,8 +21,6 @@ def register(sub) -> None:
 
 
 def run(args) -> None:
-    from ..model._car import PARAM_NAMES, preset_table
-
     table = preset_table()
     if args.json:
         atomic_write_text(args.out, json.dumps(table, indent=2) + "\n")

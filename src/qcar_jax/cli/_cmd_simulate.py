@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from .._errors import QcarInputError
 from .._io import write_csv
+from ..report import plot_simulation, simulation_table, simulation_warnings
+from ..transient._simulate import simulate
 from ._common import (
     add_output_args,
     add_vehicle_args,
@@ -31,7 +33,7 @@ def register(sub) -> None:
         "--road",
         required=True,
         metavar="SPEC",
-        help="ground input, e.g. harmonic:z0=0.01,omega=30 (see FORMATS.md)",
+        help="ground input, e.g. harmonic:z0=0.01,omega=30 (see docs/formats.md)",
     )
     p.add_argument("--t1", type=finite_float, required=True, help="end time [s]")
     p.add_argument(
@@ -72,8 +74,6 @@ def solver_by_name(name: str):
 def run(args) -> None:
     import diffrax
 
-    from ..transient._simulate import SIMULATE_COLUMNS, simulate
-
     car = vehicle_from_args(args)
     road = road_from_args(args)
     if not args.t1 > 0:
@@ -88,8 +88,7 @@ def run(args) -> None:
     if args.max_steps < 1:
         raise QcarInputError(f"--max-steps {args.max_steps} must be >= 1")
     check_output_path(args.out)
-    if args.plot:
-        check_output_path(args.plot)
+    check_output_path(args.plot, "--plot")
     dur = road.duration()
     if type(road).__name__ == "Sampled" and args.t1 > dur * (1 + 1e-12):
         raise QcarInputError(f"--t1 {args.t1} is beyond the end of the road file (t = {dur:g} s)")
@@ -111,46 +110,9 @@ def run(args) -> None:
         )
     if not bool(sim.ok):
         raise QcarInputError(f"the solver failed: {diffrax.RESULTS[sim.result]}")
-    cols = sim.columns()
-    if bool(sim.escaped):
-        saddle, _ = car.escape()
-        warn(
-            f"the tire escaped its potential well at t = {float(sim.t_escape):.6g} s (x1 passed "
-            f"the saddle at {float(saddle):.6g} m); the output stops there"
-        )
-    if bool(sim.tension):
-        warn(
-            f"the tire is in tension (x1 > 0, pulling on the road) for "
-            f"{100 * float(sim.tension_fraction):.3g} % of the samples; a real tire would lift off"
-        )
-    write_csv(args.out, SIMULATE_COLUMNS, cols)
+    header, cols = simulation_table(sim)
+    for w in simulation_warnings(car, sim):
+        warn(w)
+    write_csv(args.out, header, cols)
     if args.plot:
-        plot_simulation(cols, args.plot)
-
-
-def plot_simulation(cols: dict, path: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from .._io import save_figure
-
-    t = cols["t"]
-    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    ax[0].plot(t, 1e3 * cols["z"], label="z (road)")
-    ax[0].plot(t, 1e3 * (cols["x1"] - cols["x1"][0] + cols["z"]), label="wheel xb1 - xb1(0)")
-    ax[0].plot(t, 1e3 * (cols["x2"] - cols["x2"][0]), label="body x2 - x2(0)")
-    ax[0].set_ylabel("displacement [mm]")
-    ax[0].legend(loc="upper right", fontsize=8)
-    ax[1].plot(t, cols["a2"], label="a2 (body)")
-    ax[1].plot(t, cols["a1"], label="a1 (wheel)", alpha=0.6)
-    ax[1].set_ylabel("acceleration [m/s²]")
-    ax[1].legend(loc="upper right", fontsize=8)
-    ax[2].plot(t, cols["tire_force"] / 1e3)
-    ax[2].axhline(0, color="k", lw=0.5)
-    ax[2].set_ylabel("tire load [kN]")
-    ax[2].set_xlabel("t [s]")
-    fig.suptitle("qcar simulate")
-    save_figure(fig, path)
-    plt.close(fig)
+        plot_simulation(cols, args.plot, static=car.static_equilibrium())

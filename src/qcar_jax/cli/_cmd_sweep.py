@@ -9,6 +9,7 @@ import numpy as np
 
 from .._errors import QcarInputError
 from .._io import write_csv
+from ..report import plot_sweep, sweep_results, sweep_table, sweep_warnings
 from ._common import (
     add_output_args,
     add_vehicle_args,
@@ -172,185 +173,6 @@ def omegas_from_args(args) -> np.ndarray:
     return parse_omega_grid(args.omega, log=args.log, hz=args.hz)
 
 
-# ---------------------------------------------------------------------------
-# computing and writing
-# ---------------------------------------------------------------------------
-
-
-def compute(
-    car,
-    omegas,
-    z0: float,
-    *,
-    method: str,
-    order: int,
-    harmonics: int,
-    exact_method: str = "harmonic-balance",
-    chunk_size: int = 2048,
-    quiet: bool = False,
-):
-    """Run the sweep(s); returns {"asym": result or None, "exact": result or None}."""
-    out = {"asym": None, "exact": None}
-    if method in ("asymptotic", "both"):
-        from ..steady._asymptotic import asymptotic_sweep
-
-        out["asym"] = asymptotic_sweep(car, np.asarray(omegas), z0, order=order)
-    if method in ("exact", "both"):
-        from ..steady._sweep import exact_sweep
-
-        out["exact"] = exact_sweep(
-            car,
-            omegas,
-            z0,
-            harmonics=harmonics,
-            method=exact_method,
-            chunk_size=chunk_size,
-            progress=False if quiet else None,
-        )
-    return out
-
-
-def sweep_table(omegas, results: dict, harmonics: int) -> tuple[list[str], dict]:
-    """(header, columns) of the FORMATS.md sweep CSV."""
-    from ..steady._harmonics import sweep_columns, sweep_header
-
-    both = results["asym"] is not None and results["exact"] is not None
-    header, cols = ["omega"], {"omega": np.asarray(omegas, dtype=float)}
-    r = results["asym"]
-    if r is not None:
-        pre = "asym_" if both else ""
-        header += sweep_header(harmonics, pre) + [f"{pre}valid", f"{pre}tire_tension"]
-        cols.update(sweep_columns(r.harmonics, harmonics, pre))
-        cols[f"{pre}valid"] = np.asarray(r.valid, dtype=float)
-        cols[f"{pre}tire_tension"] = np.asarray(r.tire_tension, dtype=float)
-    r = results["exact"]
-    if r is not None:
-        pre = "exact_" if both else ""
-        flags = ["converged", "stable", "max_floquet", "tire_tension", "escaped"]
-        header += sweep_header(harmonics, pre) + [pre + f for f in flags]
-        cols.update(sweep_columns(r.harmonics, harmonics, pre))
-        for f in flags:
-            cols[pre + f] = np.asarray(getattr(r, f), dtype=float)
-    return header, cols
-
-
-def report_flags(results: dict) -> None:
-    r = results["exact"]
-    if r is not None:
-        n = len(np.asarray(r.converged))
-        bad = int(np.sum(~np.asarray(r.converged)))
-        esc = int(np.sum(np.asarray(r.escaped)))
-        uns = int(np.sum(np.asarray(r.converged) & ~np.asarray(r.stable)))
-        ten = int(np.sum(np.asarray(r.tire_tension)))
-        if esc:
-            warn(
-                f"{esc} of {n} points escape the tire potential well (no periodic orbit "
-                "inside it): flagged escaped, coefficients NaN"
-            )
-        if bad - esc:
-            warn(f"{bad - esc} of {n} points did not converge: flagged, coefficients NaN")
-        if uns:
-            warn(f"{uns} of {n} converged points are unstable (max |Floquet multiplier| > 1)")
-        if ten:
-            warn(
-                f"the tire is in tension (x1 > 0) somewhere on the orbit at {ten} of {n} "
-                "points; a real tire would lift off"
-            )
-    r = results["asym"]
-    if r is not None:
-        n = len(np.asarray(r.valid))
-        inv = int(np.sum(~np.asarray(r.valid)))
-        if inv:
-            warn(
-                f"the asymptotic expansion is flagged not valid at {inv} of {n} points "
-                "(near a lightly damped resonance, tire tension or close to escape)"
-            )
-
-
-def plot_sweep(omegas, results: dict, path: str, *, z0: float, title: str = "qcar sweep") -> None:
-    """First-harmonic amplitude of x1 and x2 against omega, methods overlaid; unstable
-    (exact) and flagged points marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from .._io import save_figure
-
-    om = np.asarray(omegas, dtype=float)
-    ref = z0 if z0 > 0 else 1.0
-    fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
-    span = om.max() / om.min() if om.size and om.min() > 0 else 1.0
-    for i, (ax, name) in enumerate(
-        zip(axes, ("x1 (tire elongation)", "x2 (sprung mass)"), strict=True)
-    ):
-        r = results["exact"]
-        if r is not None:
-            a = np.hypot(np.asarray(r.harmonics.cos)[:, i, 0], np.asarray(r.harmonics.sin)[:, i, 0])
-            conv = np.asarray(r.converged)
-            stab = np.asarray(r.stable)
-            ax.plot(
-                om,
-                np.where(conv, a, np.nan) / ref,
-                "-",
-                color="C0",
-                lw=1.5,
-                label="exact (harmonic 1)",
-            )
-            if r.harmonics.cos.shape[-1] >= 2:
-                a2 = np.hypot(
-                    np.asarray(r.harmonics.cos)[:, i, 1], np.asarray(r.harmonics.sin)[:, i, 1]
-                )
-                ax.plot(
-                    om,
-                    np.where(conv, a2, np.nan) / ref,
-                    "-",
-                    color="C0",
-                    lw=0.7,
-                    alpha=0.6,
-                    label="exact (harmonic 2)",
-                )
-            un = conv & ~stab
-            if un.any():
-                ax.plot(om[un], a[un] / ref, "x", color="C3", ms=5, label="exact: unstable")
-            ten = np.asarray(r.tire_tension)
-            if ten.any():
-                ax.plot(om[ten], a[ten] / ref, ".", color="C1", ms=3, label="exact: tire tension")
-            if (~conv).any():
-                for x in om[~conv]:
-                    ax.axvline(x, color="k", lw=0.3, alpha=0.3)
-                ax.plot([], [], color="k", lw=0.5, label="exact: not converged / escaped")
-        r = results["asym"]
-        if r is not None:
-            H = r.harmonics.cos.shape[-1]
-            a = np.hypot(np.asarray(r.harmonics.cos)[:, i, 0], np.asarray(r.harmonics.sin)[:, i, 0])
-            valid = np.asarray(r.valid)
-            ax.plot(om, a / ref, "--", color="C2", lw=1.2, label=f"asymptotic (order {H})")
-            if (~valid).any():
-                ax.plot(
-                    om[~valid],
-                    a[~valid] / ref,
-                    "o",
-                    mfc="none",
-                    color="C2",
-                    ms=3,
-                    alpha=0.6,
-                    label="asymptotic: not valid",
-                )
-        ax.set_yscale("log")
-        sym = name.split()[0]
-        ax.set_ylabel(f"|{sym}| / z0" if z0 > 0 else f"|{sym}| [m]")
-        ax.set_title(name, fontsize=10)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7, loc="best")
-    if span > 20:
-        axes[-1].set_xscale("log")
-    axes[-1].set_xlabel("omega [rad/s]")
-    fig.suptitle(f"{title}: z0 = {z0:g} m", fontsize=11)
-    save_figure(fig, path)
-    plt.close(fig)
-
-
 def run(args) -> None:
     car = vehicle_from_args(args)
     z0 = _float(args.z0, "--z0")
@@ -361,9 +183,8 @@ def run(args) -> None:
     chunk = _int(args.chunk_size, "--chunk-size", 1)
     omegas = omegas_from_args(args)
     check_output_path(args.out)
-    if args.plot:
-        check_output_path(args.plot)
-    results = compute(
+    check_output_path(args.plot, "--plot")
+    results = sweep_results(
         car,
         omegas,
         z0,
@@ -375,7 +196,8 @@ def run(args) -> None:
         quiet=args.quiet,
     )
     header, cols = sweep_table(omegas, results, harmonics)
-    report_flags(results)
+    for w in sweep_warnings(results):
+        warn(w)
     write_csv(args.out, header, cols)
     if args.plot:
         plot_sweep(omegas, results, args.plot, z0=z0)

@@ -4,8 +4,23 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 from .._errors import QcarInputError
 from .._io import write_json
+from .._progress import Progress
+from ..model._roads import ISO8608, parse_road
+from ..report import metrics_dict, pareto_points, plot_tuning, tune_document
+from ..ride._metrics import road_metrics, simulated_metrics
+from ..ride._spectral import RoadSpectrum
+from ..ride._tuning import (
+    make_problem,
+    pareto_front,
+    parse_objective,
+    raise_if_infeasible,
+    sensitivities,
+    tune,
+)
 from ._common import (
     add_output_args,
     add_vehicle_args,
@@ -31,6 +46,16 @@ def register(sub) -> None:
             "rms_tire_load [N], rms_tire_load_rel [-], tension_fraction [-]."
         ),
     )
+    _add_problem_options(p)
+    _add_solver_options(p)
+    _add_check_options(p)
+    add_vehicle_args(p)
+    add_output_args(p)
+    p.set_defaults(func=run)
+
+
+def _add_problem_options(p) -> None:
+    """The road, the objective, the constraints, what is tuned within which bounds."""
     p.add_argument(
         "--road",
         default="iso8608:class=C,speed=20",
@@ -76,6 +101,10 @@ def register(sub) -> None:
         help="bounds in SI units, e.g. k2=5e3:8e4,c2=300:6000 (default: start/5 to "
         "start*5; mu1: -k1^2/(4W) to 0.9 k1^2/(4W))",
     )
+
+
+def _add_solver_options(p) -> None:
+    """The Pareto front, the frequency-domain method, the optimizer."""
     p.add_argument(
         "--pareto",
         type=int,
@@ -104,6 +133,10 @@ def register(sub) -> None:
         default=0.05,
         help="Adam learning rate on log-parameters (default 0.05)",
     )
+
+
+def _add_check_options(p) -> None:
+    """Validation by simulation, sensitivities, the plot."""
     p.add_argument(
         "--validate-t1",
         type=finite_float,
@@ -122,9 +155,6 @@ def register(sub) -> None:
         default=None,
         help="draw the Pareto front (21 points if --pareto is not given) and optimum",
     )
-    add_vehicle_args(p)
-    add_output_args(p)
-    p.set_defaults(func=run)
 
 
 def parse_bounds(text: str | None) -> dict[str, tuple[float, float]]:
@@ -148,34 +178,73 @@ def parse_bounds(text: str | None) -> dict[str, tuple[float, float]]:
 
 
 def run(args) -> None:
-    import numpy as np
     import optax
-
-    from .._progress import Progress
-    from ..model._roads import ISO8608, parse_road
-    from ..ride._metrics import METRIC_NAMES, simulated_metrics
-    from ..ride._spectral import RoadSpectrum
-    from ..ride._tuning import (
-        make_problem,
-        pareto_front,
-        parse_objective,
-        raise_if_infeasible,
-        sensitivities,
-        tune,
-    )
 
     t_start = time.perf_counter()
     car = vehicle_from_args(args)
+    road, spectrum = _road_from_args(args)
+    weight = parse_objective(args.objective)
+    names = tuple(s.strip() for s in args.tune.split(",") if s.strip())
+    bounds = parse_bounds(args.bounds)
+    _check_solver_args(args)
+    check_output_path(args.out)
+    check_output_path(args.plot, "--plot")
+    kw = dict(
+        weighting=args.weighting,
+        tune=names,
+        max_travel=args.max_travel,
+        max_tension=args.max_tension,
+        bounds=bounds,
+        method=args.method,
+        nonlinear=not args.linear,
+    )
+    problem = make_problem(car, spectrum, **kw)  # validates everything before any solve
+    opt = None if args.learning_rate == 0.05 else optax.adam(args.learning_rate)
+    kw.update(optimizer=opt, inner=args.inner, outer=args.outer)
+    scales = tuple(float(x) for x in np.asarray(problem.scales))
+    n_pareto = args.pareto or (21 if args.plot else 0)
+    stages = 2 + (n_pareto > 0) + (args.validate_t1 > 0) + args.sensitivities
+    with Progress(stages, "qcar tune", quiet=args.quiet) as prog:
+        m_init, res = _solve(prog, args, car, spectrum, problem, weight, scales, kw)
+        pareto = _pareto(prog, car, spectrum, n_pareto, scales, kw) if n_pareto else []
+        validated, validated_se = _validate(prog, args, res, road)
+        sens = _sensitivities(prog, res, problem) if args.sensitivities else None
+    out = tune_document(
+        car,
+        spectrum,
+        problem,
+        res,
+        road_spec=args.road,
+        method=args.method,
+        objective_spec=args.objective,
+        weight=weight,
+        initial_metrics=m_init,
+        pareto=pareto,
+        validated=validated,
+        validated_stderr=validated_se,
+        sensitivities=sens,
+        seconds=time.perf_counter() - t_start,
+    )
+    for w in out["warnings"]:
+        warn(w)
+    write_json(args.out, out)
+    if args.plot:
+        plot_tuning(out, args.plot)
+
+
+def _road_from_args(args):
+    """The ISO 8608 road of --road and its `RoadSpectrum`."""
     if not args.road.strip().lower().startswith("iso8608:"):
         raise QcarInputError(
             f"--road {args.road!r}: qcar tune needs an ISO 8608 road, e.g. iso8608:class=C,speed=20"
         )
     road = parse_road(args.road)
     assert isinstance(road, ISO8608)
-    spectrum = RoadSpectrum.from_road(road)
-    weight = parse_objective(args.objective)
-    names = tuple(s.strip() for s in args.tune.split(",") if s.strip())
-    bounds = parse_bounds(args.bounds)
+    return road, RoadSpectrum.from_road(road)
+
+
+def _check_solver_args(args) -> None:
+    """--pareto, --outer, --inner, --learning-rate and --validate-t1 in range."""
     if args.pareto < 0 or args.pareto == 1 or args.pareto > 1000:
         raise QcarInputError(f"--pareto {args.pareto}: give 0 (none) or 2..1000 points")
     for k in ("outer", "inner"):
@@ -189,219 +258,46 @@ def run(args) -> None:
         raise QcarInputError(
             f"--validate-t1 {args.validate_t1}: need more than 10 s (5 s transient + batches)"
         )
-    check_output_path(args.out)
-    if args.plot:
-        check_output_path(args.plot)
-    kw = dict(
-        weighting=args.weighting,
-        tune=names,
-        max_travel=args.max_travel,
-        max_tension=args.max_tension,
-        bounds=bounds,
-        method=args.method,
-        nonlinear=not args.linear,
-    )
-    problem = make_problem(car, spectrum, **kw)  # validates everything before any solve
-    opt = None if args.learning_rate == 0.05 else optax.adam(args.learning_rate)
-    solve_kw = dict(optimizer=opt, inner=args.inner, outer=args.outer)
-    scales = tuple(float(x) for x in np.asarray(problem.scales))
-    warnings: list[str] = []
-    n_pareto = args.pareto or (21 if args.plot else 0)
-    stages = 2 + (n_pareto > 0) + (args.validate_t1 > 0) + args.sensitivities
-    with Progress(stages, "qcar tune", quiet=args.quiet) as prog:
-        prog.message("initial design metrics")
-        from ..ride._metrics import road_metrics
-
-        m_init = road_metrics(car, spectrum, method=args.method, nonlinear=not args.linear)
-        prog.update(1)
-        prog.message("tuning (augmented Lagrangian + KKT polish)")
-        res = tune(car, spectrum, objective=weight, scales=scales, throw=False, **kw, **solve_kw)
-        raise_if_infeasible(res, problem)
-        prog.update(1)
-        if not bool(res.converged):
-            warnings.append(
-                "the KKT polish did not converge; the optimum is the augmented-Lagrangian "
-                f"point (KKT residual {float(res.kkt_residual):.3g})"
-            )
-        pareto = []
-        if n_pareto:
-            prog.message(f"Pareto front ({n_pareto} weights, one vmapped solve)")
-            ws = np.linspace(0.0, 1.0, n_pareto)
-            front = pareto_front(car, spectrum, ws, scales=scales, **kw, **solve_kw)
-            sat = np.asarray(front.satisfied).reshape(n_pareto, -1)
-            conv = np.asarray(front.converged)
-            for i, wi in enumerate(ws):
-                ci = _index(front.car, i)
-                pareto.append(
-                    {
-                        "weight": float(wi),
-                        "params": ci.to_dict(),
-                        "metrics": _metrics_dict(_index(front.metrics, i)),
-                        "objective": float(front.objective[i]),
-                        "satisfied": bool(np.all(sat[i])),
-                        "converged": bool(conv[i]),
-                    }
-                )
-            bad = [p["weight"] for p in pareto if not p["satisfied"]]
-            if bad:
-                warnings.append(
-                    f"Pareto points with weight {', '.join(f'{b:g}' for b in bad)} violate a "
-                    "constraint (infeasible there)"
-                )
-            prog.update(1)
-        validated = None
-        validated_se = None
-        if args.validate_t1 > 0:
-            prog.message(f"validating by simulation ({args.validate_t1:g} s of road)")
-            batches = max(2, min(10, int((args.validate_t1 - 5.0) // 5.0)))
-            est, se, _ = simulated_metrics(res.car, road, args.validate_t1, batches=batches)
-            validated = _metrics_dict(est)
-            validated_se = _metrics_dict(se)
-            opt_m = _metrics_dict(res.metrics)
-            off = [
-                k
-                for k in METRIC_NAMES
-                if k != "tension_fraction"
-                and abs(validated[k] - opt_m[k]) > 4 * validated_se[k] + 1e-3 * abs(opt_m[k])
-            ]
-            if off:
-                warnings.append(
-                    "simulated and frequency-domain metrics differ by more than 4 standard "
-                    f"errors for {', '.join(off)} (strong nonlinearity or short record)"
-                )
-            if validated["tension_fraction"] > 0:
-                warnings.append(
-                    f"in the simulation the tire is in tension (x1 > 0) "
-                    f"{100 * validated['tension_fraction']:.3g} % of the time: a real tire "
-                    "would lift off"
-                )
-            prog.update(1)
-        sens = None
-        if args.sensitivities:
-            prog.message("sensitivities (implicit function theorem)")
-            sens = sensitivities(res, problem)
-            prog.update(1)
-    constraints = {
-        c: {
-            "limit": float(res.constraint_limits[i]),
-            "value": float(res.constraint_values[i]),
-            "satisfied": bool(res.satisfied[i]),
-        }
-        for i, c in enumerate(res.constraint_names)
-    }
-    bounds_out = {}
-    nm = len(res.constraint_names)
-    lam = np.asarray(res.multipliers)
-    act = np.asarray(res.active)
-    from ..ride._tuning import _bound
-
-    for i, n in enumerate(res.names):
-        lo, hi = _bound(problem, i, "lo"), _bound(problem, i, "hi")
-        bounds_out[n] = {
-            "lo": lo,
-            "hi": hi,
-            "active": "hi" if act[nm + i] else ("lo" if act[nm + len(res.names) + i] else None),
-        }
-    for i, c in enumerate(res.constraint_names):
-        constraints[c]["multiplier"] = float(lam[i])
-    out = {
-        "road": {
-            "spec": args.road,
-            "gd0": float(spectrum.gd0),
-            "speed": float(spectrum.speed),
-            "band_hz": [float(x) for x in spectrum.band_hz()],
-            "white_velocity_intensity": float(spectrum.white_velocity_intensity()),
-            "method": args.method,
-        },
-        "objective": {
-            "spec": args.objective,
-            "weight": weight,
-            "comfort_metric": problem.comfort,
-            "scales": {problem.comfort: scales[0], "rms_tire_load": scales[1]},
-            "value": float(res.objective),
-        },
-        "tuned": list(res.names),
-        "initial": {"params": car.to_dict(), "metrics": _metrics_dict(m_init)},
-        "optimum": {
-            "params": res.car.to_dict(),
-            "metrics": _metrics_dict(res.metrics),
-            "converged": bool(res.converged),
-            "kkt_residual": float(res.kkt_residual),
-        },
-        "constraints": constraints,
-        "bounds": bounds_out,
-        "validated": validated,
-        "validated_stderr": validated_se,
-        "pareto": pareto,
-        "seconds": time.perf_counter() - t_start,
-        "warnings": warnings,
-    }
-    if sens is not None:
-        out["sensitivities"] = sens
-    for w in warnings:
-        warn(w)
-    write_json(args.out, out)
-    if args.plot:
-        plot_tuning(out, args.plot)
 
 
-def _index(tree, i):
-    import jax
+def _solve(prog, args, car, spectrum, problem, weight, scales, kw):
+    """The initial design's metrics and the optimum (`tune`; infeasible -> error)."""
+    prog.message("initial design metrics")
+    m_init = road_metrics(car, spectrum, method=args.method, nonlinear=not args.linear)
+    prog.update(1)
+    prog.message("tuning (augmented Lagrangian + KKT polish)")
+    res = tune(car, spectrum, objective=weight, scales=scales, throw=False, **kw)
+    raise_if_infeasible(res, problem)
+    prog.update(1)
+    return m_init, res
 
-    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+def _pareto(prog, car, spectrum, n_pareto, scales, kw) -> list[dict]:
+    """The Pareto points for n_pareto comfort weights 0..1 (one vmapped solve)."""
+
+    prog.message(f"Pareto front ({n_pareto} weights, one vmapped solve)")
+    ws = np.linspace(0.0, 1.0, n_pareto)
+    front = pareto_front(car, spectrum, ws, scales=scales, **kw)
+    pareto = pareto_points(front, ws)
+    prog.update(1)
+    return pareto
 
 
-def _metrics_dict(m) -> dict[str, float]:
-    return m.to_dict()
+def _validate(prog, args, res, road):
+    """Metrics of the optimum by simulation of the road and their standard errors
+    (None, None with --validate-t1 0)."""
+    if not args.validate_t1 > 0:
+        return None, None
+    prog.message(f"validating by simulation ({args.validate_t1:g} s of road)")
+    batches = max(2, min(10, int((args.validate_t1 - 5.0) // 5.0)))
+    est, se, _ = simulated_metrics(res.car, road, args.validate_t1, batches=batches)
+    prog.update(1)
+    return metrics_dict(est), metrics_dict(se)
 
 
-def plot_tuning(out: dict, path: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from .._io import save_figure
-
-    cm = out["objective"]["comfort_metric"]
-    fig, ax = plt.subplots(figsize=(7, 5))
-    pts = out["pareto"]
-    if pts:
-        x = [p["metrics"]["rms_tire_load"] for p in pts]
-        y = [p["metrics"][cm] for p in pts]
-        c = [p["weight"] for p in pts]
-        ax.plot(x, y, "-", color="0.6", lw=1)
-        sc = ax.scatter(x, y, c=c, cmap="viridis", s=18, zorder=3)
-        fig.colorbar(sc, ax=ax, label="comfort weight W")
-    ini, opt = out["initial"]["metrics"], out["optimum"]["metrics"]
-    ax.plot(ini["rms_tire_load"], ini[cm], "s", color="tab:red", label="initial design", ms=8)
-    ax.plot(
-        opt["rms_tire_load"],
-        opt[cm],
-        "*",
-        color="tab:orange",
-        ms=14,
-        mec="k",
-        label="optimum",
-        zorder=4,
-    )
-    if out["validated"]:
-        v, se = out["validated"], out["validated_stderr"]
-        ax.errorbar(
-            v["rms_tire_load"],
-            v[cm],
-            xerr=2 * se["rms_tire_load"],
-            yerr=2 * se[cm],
-            fmt="o",
-            mfc="none",
-            color="k",
-            label="optimum, simulated (±2 s.e.)",
-        )
-    ax.set_xlabel("RMS dynamic tire load [N]")
-    ax.set_ylabel(f"{cm} [m/s²]")
-    cons = ", ".join(f"{k} ≤ {v['limit']:.3g}" for k, v in out["constraints"].items())
-    ax.set_title(f"qcar tune: {out['road']['spec']}" + (f"\n{cons}" if cons else ""), fontsize=10)
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    save_figure(fig, path)
-    plt.close(fig)
+def _sensitivities(prog, res, problem):
+    """d(optimum)/d(vehicle parameter) by the implicit function theorem."""
+    prog.message("sensitivities (implicit function theorem)")
+    sens = sensitivities(res, problem)
+    prog.update(1)
+    return sens

@@ -4,15 +4,40 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
+import tempfile
 import traceback
 from pathlib import Path
 
 from .._errors import QcarInputError
+from ..model._car import QuarterCar, validate
+from ..model._roads import parse_road
+
+# A negative number in any float notation (-1, -1.5, -.5, -1e6, -1.5E+3, -inf): argparse's own
+# matcher knows only -1 and -1.5, so it took `--mu1 -1e6` for an option.
+NEGATIVE_NUMBER = re.compile(
+    r"^-(?:(?:\d+(?:_\d+)*)?\.?\d+(?:_\d+)*(?:[eE][+-]?\d+)?|\d+\.(?:[eE][+-]?\d+)?"
+    r"|inf(?:inity)?|nan)$",
+    re.IGNORECASE,
+)
+
+
+DOCS_EPILOG = (
+    "Conventions, equations and units: docs/model.md; every option, file format, JSON key "
+    "and CSV column: docs/formats.md (in the qcar_jax project)."
+)
 
 
 class QcarArgumentParser(argparse.ArgumentParser):
-    """argparse with FORMATS.md error behaviour: one ``error:`` line, exit 2."""
+    """argparse with the error behaviour of docs/formats.md (one ``error:`` line, exit 2)
+    and negative numbers in any float notation taken as values (`NEGATIVE_NUMBER`), for
+    this parser and its subparsers."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("epilog", DOCS_EPILOG)
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBER
 
     def error(self, message):  # noqa: D401
         sys.stderr.write(f"error: {message} (see {self.prog} --help)\n")
@@ -98,7 +123,8 @@ def add_vehicle_args(p: argparse.ArgumentParser) -> None:
         "--params",
         metavar="FILE.json",
         default=None,
-        help="JSON object with keys m1 m2 k1 k2 c2 mu1 (optional g)",
+        help="JSON object with keys m1 m2 k1 k2 c2 mu1 (optional g), or a `qcar fit` "
+        "result (its params are used)",
     )
     for name, desc in (
         ("m1", "unsprung mass [kg]"),
@@ -123,8 +149,6 @@ def add_output_args(p: argparse.ArgumentParser, default_out: str = "-") -> None:
 
 def vehicle_from_args(args):
     """The validated `QuarterCar` described by the vehicle options."""
-    from ..model._car import QuarterCar, validate
-
     if args.preset is not None and args.params is not None:
         raise QcarInputError("give either --preset or --params, not both")
     if args.params is not None:
@@ -142,8 +166,6 @@ def vehicle_from_args(args):
 
 
 def road_from_args(args, *, required: bool = True):
-    from ..model._roads import parse_road
-
     spec = getattr(args, "road", None)
     if spec is None:
         if required:
@@ -152,13 +174,37 @@ def road_from_args(args, *, required: bool = True):
     return parse_road(spec)
 
 
-def check_output_path(path: str) -> None:
-    """Fail early (before any computation) if the output folder does not exist."""
+def check_output_path(path: str | None, option: str = "--out") -> None:
+    """Fail early (before any computation) unless ``path`` can be written as a file: its
+    folder exists and is writable, and ``path`` is not itself a folder. ``option`` (e.g.
+    ``--plot``) names the option in the message. ``None`` and ``-`` (stdout) pass."""
     if path in (None, "-"):
         return
-    d = Path(path).parent
-    if str(d) and not d.is_dir():
-        raise QcarInputError(f"output folder {str(d)!r} for {path!r} does not exist")
+    p = Path(path)
+    if p.is_dir():
+        raise QcarInputError(f"{option} {path!r} is a folder; give a file name")
+    d = p.parent if str(p.parent) else Path(".")
+    if not d.is_dir():
+        raise QcarInputError(f"{option} {path!r}: output folder {str(d)!r} does not exist")
+    probe_writable(d, f"{option} {path!r}: output folder {str(d)!r}")
+
+
+def probe_writable(folder: Path, what: str) -> None:
+    """`QcarInputError` ("``what`` is not writable: reason") unless a file can be made in
+    ``folder`` (tried: permission bits do not tell, e.g. for root or on /proc)."""
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as e:
+        raise QcarInputError(f"{what} is not writable: {e.strerror}") from None
+
+
+def check_output_dir(path: str, option: str = "--out-dir") -> None:
+    """Fail early unless ``path`` is an existing, writable folder."""
+    d = Path(path)
+    if not d.is_dir():
+        raise QcarInputError(f"{option} {path!r} does not exist or is not a folder")
+    probe_writable(d, f"{option} {path!r}")
 
 
 def warn(msg: str) -> None:

@@ -3,8 +3,8 @@
 Each vehicle has its own parameters (and start); its logs are padded to a
 common length (padding has weight 0, and the spline of z is built on the real
 samples only, so padding changes nothing) and stacked into one batched
-`Problem`. The built-in Levenberg-Marquardt (`qcar_jax.identify._fit.lm_solve`, the
-same update as the single-vehicle fit) runs as one ``lax.while_loop`` under
+`Problem`. The built-in Levenberg-Marquardt (`qcar_jax.identify._lm.lm_solve`, the
+same pure step as the single-vehicle fit's host loop) runs as one ``lax.while_loop`` under
 ``jax.vmap``, inside ``jax.shard_map`` over a 1-D mesh of all devices (the
 batch is padded to a multiple of the device count), so each device runs its
 own shard's loop independently. On one CPU this is plain vmap.
@@ -20,22 +20,24 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
+from jax.sharding import PartitionSpec as Ps
 
 from .._errors import QcarInputError
 from ..model._car import QuarterCar
-from ._fit import (
+from ._lm import lm_solve
+from ._logs import Log
+from ._problem import (
     FIT_NAMES,
-    FitResult,
-    _apply_bias_correction,
-    _make_result,
-    _parse_fit,
-    _start_car,
     auto_substeps,
     build_problem,
     evaluate,
-    lm_solve,
+    parse_fit_names,
+    residuals_and_jacobian,
+    start_car,
 )
-from ._logs import Log
+from ._result import FitResult, make_result
+from ._uncertainty import apply_bias_correction, fit_uncertainty
 
 
 def pad_log(log: Log, n: int) -> Log:
@@ -69,21 +71,99 @@ def _stack(trees):
 
 @eqx.filter_jit
 def _fleet_solve(u0, prob, max_steps, xtol, ftol):
-    from jax.sharding import Mesh
-    from jax.sharding import PartitionSpec as Ps
-
     devices = np.array(jax.devices())
     mesh = Mesh(devices, ("v",))
     dyn, static = eqx.partition(prob, eqx.is_array)
 
     def local(u, d):
         p = eqx.combine(d, static)
-        return jax.vmap(lambda uu, pp: lm_solve(uu, pp, max_steps, xtol, ftol))(u, p)
+
+        def one(uu, pp):
+            rj = lambda v: residuals_and_jacobian(v, pp)
+            return lm_solve(uu, rj, max_steps, xtol, ftol)
+
+        return jax.vmap(one)(u, p)
 
     st = jax.shard_map(
         local, mesh=mesh, in_specs=(Ps("v"), Ps("v")), out_specs=Ps("v"), check_vma=False
     )(u0, dyn)
     return st
+
+
+def _vehicle_starts(cars, per_vehicle, init):
+    nv = len(per_vehicle)
+    if nv == 0:
+        raise QcarInputError("no vehicles to fit")
+    if isinstance(cars, QuarterCar) and np.ndim(cars.k1) == 0:
+        cars = [cars] * nv
+    cars = list(cars)
+    if len(cars) != nv:
+        raise QcarInputError(f"{len(cars)} vehicles given for {nv} sets of logs")
+    inits = init if isinstance(init, Sequence) and not isinstance(init, str) else [init] * nv
+    if len(inits) != nv:
+        raise QcarInputError(f"{len(inits)} start values given for {nv} vehicles")
+    return [start_car(c, i) for c, i in zip(cars, inits, strict=True)]
+
+
+def _check_log_layout(per_vehicle) -> int:
+    nlog = {len(v) for v in per_vehicle}
+    if len(nlog) != 1:
+        raise QcarInputError("every vehicle of a fleet needs the same number of logs")
+    nlog = nlog.pop()
+    for j in range(nlog):
+        chans = {v[j].channels for v in per_vehicle}
+        if len(chans) != 1:
+            raise QcarInputError(
+                f"log {j} of the fleet's vehicles has different channels: "
+                + "; ".join(",".join(c) for c in sorted(chans))
+            )
+    return nlog
+
+
+def _vehicle_problems(starts, per_vehicle, roads, nlog, fit, options, substeps):
+    """One `Problem` per vehicle on logs padded to the fleet's common lengths."""
+    roads = [None] * len(starts) if roads is None else list(roads)
+    sub = substeps or max(auto_substeps(s, v) for s, v in zip(starts, per_vehicle, strict=True))
+    nmax = [max(v[j].n_samples for v in per_vehicle) for j in range(nlog)]
+    probs = []
+    for s, v, rd in zip(starts, per_vehicle, roads, strict=True):
+        padded = [pad_log(lg, nmax[j]) for j, lg in enumerate(v)]
+        p = build_problem(s, padded, fit=fit, roads=rd, substeps=sub, **options)
+        # the real lengths (the spline of z ends there) and the cutoff
+        p = dataclasses.replace(
+            p,
+            n_valid=tuple(jnp.asarray(lg.n_samples) for lg in v),
+            cutoff=tuple(jnp.asarray(nmax[j]) for j in range(nlog)),
+        )
+        probs.append(p)
+    return probs
+
+
+def _vehicle_result(st, i, prob, log_names, seconds, steps, z_noise, bias_correction):
+    u = np.asarray(st.u[i])
+    r, J = evaluate(u, prob)
+    unc = fit_uncertainty(u, prob, z_noise=z_noise, rj=(r, J))
+    warnings = []
+    u, r, J, unc, bias = apply_bias_correction(
+        u, prob, r, J, unc, bias_correction and z_noise, warnings
+    )
+    warnings = list(unc["warnings"]) + warnings
+    conv = bool(st.converged[i])
+    if not conv:
+        warnings.append(f"the optimizer did not converge in {steps} steps")
+    return make_result(
+        u,
+        prob,
+        r,
+        unc,
+        conv,
+        int(st.iteration[i]),
+        seconds,
+        warnings,
+        "lm (fleet)",
+        log_names,
+        bias,
+    )
 
 
 def fit_fleet(
@@ -122,87 +202,29 @@ def fit_fleet(
     vehicle alone with ``continuation=False``).
     """
     t0 = time.perf_counter()
-    fit = _parse_fit(fit)
+    fit = parse_fit_names(fit)
     per_vehicle = [[lg] if isinstance(lg, Log) else list(lg) for lg in logs]
-    nv = len(per_vehicle)
-    if nv == 0:
-        raise QcarInputError("no vehicles to fit")
-    if isinstance(cars, QuarterCar) and np.ndim(cars.k1) == 0:
-        cars = [cars] * nv
-    cars = list(cars)
-    if len(cars) != nv:
-        raise QcarInputError(f"{len(cars)} vehicles given for {nv} sets of logs")
-    inits = init if isinstance(init, Sequence) and not isinstance(init, str) else [init] * nv
-    if len(inits) != nv:
-        raise QcarInputError(f"{len(inits)} start values given for {nv} vehicles")
-    starts = [_start_car(c, i) for c, i in zip(cars, inits, strict=True)]
-    nlog = {len(v) for v in per_vehicle}
-    if len(nlog) != 1:
-        raise QcarInputError("every vehicle of a fleet needs the same number of logs")
-    nlog = nlog.pop()
-    for j in range(nlog):
-        chans = {v[j].channels for v in per_vehicle}
-        if len(chans) != 1:
-            raise QcarInputError(
-                f"log {j} of the fleet's vehicles has different channels: "
-                + "; ".join(",".join(c) for c in sorted(chans))
-            )
-    roads = [None] * nv if roads is None else list(roads)
-    sub = substeps or max(auto_substeps(s, v) for s, v in zip(starts, per_vehicle, strict=True))
-    nmax = [max(v[j].n_samples for v in per_vehicle) for j in range(nlog)]
-    probs = []
-    for s, v, rd in zip(starts, per_vehicle, roads, strict=True):
-        padded = [pad_log(lg, nmax[j]) for j, lg in enumerate(v)]
-        p = build_problem(
-            s,
-            padded,
-            fit=fit,
-            roads=rd,
-            fit_initial_state=fit_initial_state,
-            fit_offsets=fit_offsets,
-            substeps=sub,
-        )
-        # the real lengths (the spline of z ends there) and the cutoff
-        p = dataclasses.replace(
-            p,
-            n_valid=tuple(jnp.asarray(lg.n_samples) for lg in v),
-            cutoff=tuple(jnp.asarray(nmax[j]) for j in range(nlog)),
-        )
-        probs.append(p)
+    starts = _vehicle_starts(cars, per_vehicle, init)
+    nlog = _check_log_layout(per_vehicle)
+    options = dict(fit_initial_state=fit_initial_state, fit_offsets=fit_offsets)
+    probs = _vehicle_problems(starts, per_vehicle, roads, nlog, fit, options, substeps)
+    nv = len(probs)
     nd = len(jax.devices())
     nb = -(-nv // nd) * nd
     batch = _stack(probs + [probs[-1]] * (nb - nv))
     u0 = jnp.zeros((nb, probs[0].n_unknowns))
     st = _fleet_solve(u0, batch, int(steps), xtol, ftol)
     seconds = time.perf_counter() - t0
-    from ._uncertainty import fit_uncertainty
-
-    results = []
-    for i in range(nv):
-        u = np.asarray(st.u[i])
-        prob = probs[i]
-        r, J = evaluate(u, prob)
-        unc = fit_uncertainty(u, prob, z_noise=z_noise, rj=(r, J))
-        warnings = []
-        u, r, J, unc, bias = _apply_bias_correction(
-            u, prob, r, J, unc, bias_correction and z_noise, warnings
-        )
-        warnings = list(unc["warnings"]) + warnings
-        conv = bool(st.converged[i])
-        if not conv:
-            warnings.append(f"the optimizer did not converge in {steps} steps")
-        res = _make_result(
-            u,
-            prob,
-            r,
-            unc,
-            conv,
-            int(st.iteration[i]),
-            seconds,
-            warnings,
-            "lm (fleet)",
+    return [
+        _vehicle_result(
+            st,
+            i,
+            probs[i],
             [lg.name for lg in per_vehicle[i]],
-            bias,
+            seconds,
+            steps,
+            z_noise,
+            bias_correction,
         )
-        results.append(res)
-    return results
+        for i in range(nv)
+    ]

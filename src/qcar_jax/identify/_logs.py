@@ -1,6 +1,6 @@
 """Measurement logs for `fit`: reading, validation, noise levels, synthetic logs.
 
-A log (FORMATS.md, "Measurement logs for qcar fit") is a table with the
+A log (docs/formats.md, "Measurement logs for qcar fit") is a table with the
 required columns ``t`` [s] (strictly increasing, non-uniform allowed) and ``z``
 [m] (measured ground height), and any subset of the measured channels
 
@@ -10,10 +10,17 @@ required columns ``t`` [s] (strictly increasing, non-uniform allowed) and ``z``
 ``dx1``        x1 - x1s (from static equilibrium: a sensor zeroed at rest)  m
 ``dx2``        x2 - x2s                                                     m
 ``s``          suspension deflection x̄2 - x̄1 - (x2s - x1s)                 m
+               (column ``suspension_deflection`` of ``qcar simulate`` is ``s``)
 ``a1``         x̄1'' absolute wheel acceleration, without gravity           m/s^2
 ``a2``         x̄2'' body acceleration, without gravity                     m/s^2
 ``tire_force`` total tire load -(k1 x1 + mu1 x1^2), compression positive    N
+``v1``         x1' = x̄1' - z' rate of tire elongation                      m/s
+``v2``         x2' body velocity                                           m/s
 =============  ==========================================================  =======
+
+so every CSV that ``qcar simulate`` writes is a log as it stands. Columns of
+other names are mapped to channels with ``columns`` (`read_log`; ``qcar fit
+--columns a1=a1_abs``).
 
 **Which vehicle a log is from.** A CSV log names its vehicle in a comment line
 ``# vehicle: NAME`` (or ``# vehicle = NAME``) anywhere before the data; an .npz
@@ -29,6 +36,7 @@ the white measurement noise), and so is that of ``z``.
 
 from __future__ import annotations
 
+import io
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
@@ -38,10 +46,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import QcarInputError
-from .._io import check_columns, read_table
+from .._io import atomic_write_bytes, check_columns, csv_text, read_table
+from ..model._equations import output_channels
+from ..transient._simulate import simulate
 
-CHANNELS = ("x1", "x2", "dx1", "dx2", "s", "a1", "a2", "tire_force")
+CHANNELS = ("x1", "x2", "dx1", "dx2", "s", "a1", "a2", "tire_force", "v1", "v2")
 """Measured channels a log may carry, in the canonical order."""
+
+COLUMN_ALIASES = {"suspension_deflection": "s"}
+"""Column names read as another channel's (the ``qcar simulate`` CSV's names)."""
 
 CHANNEL_UNITS = {
     "z": "m",
@@ -53,6 +66,8 @@ CHANNEL_UNITS = {
     "a1": "m/s^2",
     "a2": "m/s^2",
     "tire_force": "N",
+    "v1": "m/s",
+    "v2": "m/s",
 }
 
 MIN_SAMPLES = 20
@@ -210,7 +225,7 @@ def make_log(
         if c in sigma:
             s = float(sigma[c])
             if not (np.isfinite(s) and s >= 0):
-                raise QcarInputError(f"{what}: noise level of {c} = {s!r} must be >= 0")
+                raise QcarInputError(f"{what}: noise level of {c} = {s} must be >= 0")
         else:
             s = estimate_noise(t, cols[c])
         sig.append(max(s, _noise_floor(cols[c])) if (c != "z" or s > 0) else 0.0)
@@ -258,61 +273,109 @@ def _csv_vehicle(path: Path) -> str | None:
     return None
 
 
+def _read_npz_log(p: Path, what: str, ignore: set) -> tuple[dict, str | None]:
+    """({column: float array}, vehicle) of an .npz log, ``ignore`` columns dropped."""
+    try:
+        with np.load(p, allow_pickle=False) as f:
+            raw = {k: np.asarray(f[k]) for k in f.files}
+    except Exception as e:  # noqa: BLE001 - any unreadable npz is a user error
+        raise QcarInputError(f"{what} is not a readable .npz: {e}") from e
+    vehicle = None
+    if "vehicle" in raw:
+        v = raw.pop("vehicle")
+        if v.dtype.kind not in "US" or v.size != 1:
+            raise QcarInputError(
+                f"{what}: 'vehicle' must be one string, got a {v.dtype} array of shape {v.shape}"
+            )
+        vehicle = str(v.ravel()[0])
+    raw = {k: v for k, v in raw.items() if k not in ignore}
+    for k, v in raw.items():
+        if v.ndim != 1:
+            raise QcarInputError(f"{what}: array {k!r} must be 1-D")
+        if v.dtype.kind not in "biuf":
+            raise QcarInputError(f"{what}: array {k!r} is not numeric")
+    if len({len(v) for v in raw.values()}) > 1:
+        raise QcarInputError(f"{what}: arrays have different lengths")
+    return {k: v.astype(float) for k, v in raw.items()}, vehicle
+
+
+def rename_columns(cols: dict, what: str, columns: Mapping[str, str] | None) -> dict:
+    """``cols`` with the columns named in ``columns`` ({channel, t or z: column name})
+    renamed to their channels, then `COLUMN_ALIASES` applied. Errors name the entry: an
+    unknown channel, a column the log lacks, or two columns for one channel."""
+    cols = dict(cols)
+    renamed = {}
+    for ch, col in (columns or {}).items():
+        entry = f"columns entry {ch}={col}"
+        if ch not in ("t", "z") + CHANNELS:
+            raise QcarInputError(
+                f"{entry}: unknown channel {ch!r} (channels: t, z, {', '.join(CHANNELS)})"
+            )
+        if col not in cols:
+            raise QcarInputError(f"{what} has no column {col!r} ({entry})")
+        renamed[ch] = cols.pop(col)
+    for ch in renamed:
+        if ch in cols:
+            raise QcarInputError(
+                f"{what}: channel {ch!r} given twice (column {ch!r} and --columns)"
+            )
+    cols.update(renamed)
+    for alias, ch in COLUMN_ALIASES.items():
+        if alias in cols:
+            if ch in cols:
+                raise QcarInputError(
+                    f"{what}: columns {ch!r} and {alias!r} are the same channel; give one"
+                )
+            cols[ch] = cols.pop(alias)
+    return cols
+
+
+def _check_names(cols: dict, what: str) -> None:
+    """Required t and z present; no column other than t, z and `CHANNELS`."""
+    missing = [k for k in ("t", "z") if k not in cols]
+    if missing:
+        raise QcarInputError(f"{what}: missing required column(s) {', '.join(missing)}")
+    other = sorted(set(cols) - {"t", "z"} - set(CHANNELS))
+    if other:
+        raise QcarInputError(
+            f"{what}: unknown column(s) {', '.join(other)} (allowed: t, z, "
+            f"{', '.join(CHANNELS)}, suspension_deflection; use --ignore to skip columns, "
+            "--columns CHANNEL=COLUMN to rename them)"
+        )
+
+
 def read_log(
     path: str | Path,
     *,
     ignore: Iterable[str] = (),
     sigma: Mapping[str, float] | None = None,
     min_samples: int = MIN_SAMPLES,
+    columns: Mapping[str, str] | None = None,
 ) -> Log:
     """Read a measurement log (CSV with a header, or .npz) into a `Log`.
 
     Required columns ``t`` and ``z``; measured channels any subset of
-    `CHANNELS`, at least one. Other columns are an error unless named in
-    ``ignore``. Errors (`QcarInputError`, naming file, row and column): missing
-    t or z, non-increasing or duplicate times, NaN or infinite values, too few
-    samples, unknown columns, no measured channel. The vehicle is read from a
-    ``# vehicle: NAME`` comment (CSV) or a string array ``vehicle`` (.npz).
+    `CHANNELS`, at least one (``suspension_deflection`` is read as ``s``).
+    ``columns`` maps channel names (or t, z) to the log's own column names, e.g.
+    ``{"a1": "a1_abs"}``. Other columns are an error unless named in ``ignore``
+    (names as in the file). Errors (`QcarInputError`, naming file, row and
+    column): missing t or z, non-increasing or duplicate times, NaN or infinite
+    values, too few samples, unknown columns, no measured channel. The vehicle is
+    read from a ``# vehicle: NAME`` comment (CSV) or a string array ``vehicle``
+    (.npz).
     """
     p = Path(path)
     what = f"log {str(path)!r}"
     ignore = set(ignore)
-    vehicle = None
     if p.suffix.lower() == ".npz" and p.is_file():
-        try:
-            with np.load(p, allow_pickle=False) as f:
-                raw = {k: np.asarray(f[k]) for k in f.files}
-        except Exception as e:  # noqa: BLE001 - any unreadable npz is a user error
-            raise QcarInputError(f"{what} is not a readable .npz: {e}") from e
-        if "vehicle" in raw:
-            v = raw.pop("vehicle")
-            if v.dtype.kind not in "US" or v.size != 1:
-                raise QcarInputError(f"{what}: 'vehicle' must be one string, got {v!r}")
-            vehicle = str(v.ravel()[0])
-        raw = {k: v for k, v in raw.items() if k not in ignore}
-        for k, v in raw.items():
-            if v.ndim != 1:
-                raise QcarInputError(f"{what}: array {k!r} must be 1-D")
-            if v.dtype.kind not in "biuf":
-                raise QcarInputError(f"{what}: array {k!r} is not numeric")
-        if len({len(v) for v in raw.values()}) > 1:
-            raise QcarInputError(f"{what}: arrays have different lengths")
-        cols = {k: v.astype(float) for k, v in raw.items()}
-        missing = [k for k in ("t", "z") if k not in cols]
-        if missing:
-            raise QcarInputError(f"{what}: missing required column(s) {', '.join(missing)}")
-        other = sorted(set(cols) - {"t", "z"} - set(CHANNELS))
-        if other:
-            raise QcarInputError(
-                f"{what}: unknown column(s) {', '.join(other)} (allowed: t, z, "
-                f"{', '.join(CHANNELS)}; use --ignore to skip columns)"
-            )
-        _check_columns(cols, what, min_samples=min_samples, row_offset=0)
+        cols, vehicle = _read_npz_log(p, what, ignore)
+        row_offset = 0
     else:
-        cols = read_table(
-            p, required=("t", "z"), allowed=CHANNELS, ignore=ignore, what="log", min_rows=1
-        )
-        vehicle = _csv_vehicle(p)
+        cols = read_table(p, ignore=ignore, allow_other=True, what="log", min_rows=1)
+        vehicle, row_offset = _csv_vehicle(p), 1
+    cols = rename_columns(cols, what, columns)
+    _check_names(cols, what)
+    _check_columns(cols, what, min_samples=min_samples, row_offset=row_offset)
     chans = {c: cols[c] for c in CHANNELS if c in cols}
     if not chans:
         raise QcarInputError(
@@ -354,13 +417,9 @@ def check_same_vehicle(logs: Iterable[Log]) -> str | None:
 def write_log(path: str | Path, log: Log) -> None:
     """Write a `Log` as a CSV (with a ``# vehicle:`` comment if it names one) or
     an .npz (with a ``vehicle`` string), atomically."""
-    from .._io import atomic_write_bytes, csv_text
-
     cols = log.columns()
     p = Path(path)
     if p.suffix.lower() == ".npz":
-        import io
-
         buf = io.BytesIO()
         extra = {"vehicle": np.array(log.vehicle)} if log.vehicle else {}
         np.savez(buf, **cols, **extra)
@@ -377,37 +436,14 @@ def write_log(path: str | Path, log: Log) -> None:
 # ---------------------------------------------------------------------------
 
 
-def model_channels(car, xb1, x2, vb1, v2, z, channels: Iterable[str]):
+def model_channels(car, xb1, x2, vb1, v2, z, channels: Iterable[str], *, zdot=None):
     """Model values of ``channels`` from the absolute state (xb1, x2, vb1, v2)
-    and the ground height z (arrays of one shape); stacked on a last axis."""
-    from ..model._equations import accelerations
-
-    x1s, x2s, _, _ = car.static_equilibrium_unchecked()
-    x1 = xb1 - z
-    need_a = any(c in ("a1", "a2") for c in channels)
-    if need_a:
-        a1, a2 = accelerations(car, xb1, x2, vb1, v2, z)
-    out = []
-    for c in channels:
-        if c == "x1":
-            out.append(x1)
-        elif c == "x2":
-            out.append(x2)
-        elif c == "dx1":
-            out.append(x1 - x1s)
-        elif c == "dx2":
-            out.append(x2 - x2s)
-        elif c == "s":
-            out.append(x2 - xb1 - (x2s - x1s))
-        elif c == "a1":
-            out.append(a1)
-        elif c == "a2":
-            out.append(a2)
-        elif c == "tire_force":
-            out.append(-(car.k1 * x1 + car.mu1 * x1**2))
-        else:
-            raise ValueError(f"unknown channel {c!r}")
-    return jnp.stack(out, axis=-1)
+    and the ground height z (arrays of one shape); stacked on a last axis (see
+    `output_channels`; NaN where the car has no static equilibrium). ``zdot``, the
+    ground velocity [m/s], is needed for ``v1`` only."""
+    channels = tuple(channels)
+    out = output_channels(car, xb1, x2, vb1, v2, z, channels, zdot=zdot)
+    return jnp.stack([out[c] for c in channels], axis=-1)
 
 
 def synthetic_log(
@@ -434,8 +470,6 @@ def synthetic_log(
     instead of estimating them. Returns ``(log, truth)`` with ``truth`` the
     noise-free {t, z, channel: samples}.
     """
-    from ..transient._simulate import simulate
-
     t = np.asarray(t, dtype=float)
     channels = tuple(channels)
     sim = simulate(
@@ -457,7 +491,14 @@ def synthetic_log(
     vb1 = np.asarray(sim.v1) + np.asarray(zd)
     y = np.asarray(
         model_channels(
-            car, jnp.asarray(xb1), sim.x2, jnp.asarray(vb1), sim.v2, jnp.asarray(z), channels
+            car,
+            jnp.asarray(xb1),
+            sim.x2,
+            jnp.asarray(vb1),
+            sim.v2,
+            jnp.asarray(z),
+            channels,
+            zdot=zd,
         )
     )
     truth = {"t": t, "z": z} | {c: y[:, i] for i, c in enumerate(channels)}

@@ -3,7 +3,7 @@
 Shaker rigs record, at a list of frequencies omega_i and amplitudes z0_i
 (ground input z = z0 cos(omega t)), the steady-state harmonics of the tire
 elongation and sprung-mass position measured from static equilibrium: the
-sweep CSV of FORMATS.md (``omega``, then any of ``x1_mean, x1_c1, x1_s1, ...,
+sweep CSV of docs/formats.md (``omega``, then any of ``x1_mean, x1_c1, x1_s1, ...,
 x2_mean, x2_c1, ...``) with one extra column ``z0`` [m]. Flag columns of the
 sweep CSV (``valid``, ``converged``, ``stable``, ``max_floquet``,
 ``tire_tension``) are accepted and ignored.
@@ -31,8 +31,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import QcarInputError
+from .._io import read_table
 from ..model._car import QuarterCar
-from ._fit import FIT_NAMES, FitResult, _parse_fit, _start_car, lm_host
+from ..model._unknowns import ParameterTransform
+from ..steady._asymptotic import asymptotic_steady_state
+from ..steady._periodic import periodic_steady_state
+from ._lm import lm_host
+from ._problem import FIT_NAMES, parse_fit_names, start_car
+from ._result import FitResult, assemble_result
+from ._uncertainty import identifiability_warnings
 
 FLAG_COLUMNS = ("valid", "converged", "stable", "max_floquet", "tire_tension")
 _COEF = re.compile(r"^(x1|x2)_(mean|c(\d+)|s(\d+))$")
@@ -58,9 +65,7 @@ class SteppedSine:
 
 
 def read_stepped_sine(path, *, sigma: Mapping[str, float] | None = None) -> SteppedSine:
-    """Read a stepped-sine CSV (sweep CSV of FORMATS.md plus a ``z0`` column)."""
-    from .._io import read_table
-
+    """Read a stepped-sine CSV (sweep CSV of docs/formats.md plus a ``z0`` column)."""
     cols = read_table(path, required=("omega", "z0"), allow_other=True, what="stepped-sine file")
     coef, other = [], []
     for c in cols:
@@ -90,7 +95,7 @@ def read_stepped_sine(path, *, sigma: Mapping[str, float] | None = None) -> Step
         if bad.size:
             raise QcarInputError(
                 f"stepped-sine file {str(path)!r}: row {bad[0] + 1}, column {name!r} = "
-                f"{v[bad[0]]!r} must be positive"
+                f"{float(v[bad[0]])} must be positive"
             )
     sig = None
     if sigma:
@@ -113,13 +118,9 @@ def model_coefficients(
 ):
     """Model harmonics at one point, as the vector of ``columns``; and validity."""
     if method == "exact":
-        from ..steady._periodic import periodic_steady_state
-
         ss = periodic_steady_state(car, omega, z0, harmonics=harmonics)
         h, ok = ss.harmonics, ss.converged & ~ss.escaped
     else:
-        from ..steady._asymptotic import asymptotic_steady_state
-
         ss = asymptotic_steady_state(car, omega, z0, order=order)
         h, ok = ss.harmonics, ss.valid
     out = []
@@ -137,26 +138,23 @@ def model_coefficients(
 
 class _SSProblem(eqx.Module):
     car: QuarterCar
-    ref: jnp.ndarray
-    mu_scale: jnp.ndarray
+    transform: ParameterTransform
     omega: jnp.ndarray
     z0: jnp.ndarray
     values: jnp.ndarray
     sigma: jnp.ndarray  # (K,) per column
     mask: jnp.ndarray  # (M,) points used
-    fit: tuple = eqx.field(static=True)
     columns: tuple = eqx.field(static=True)
     method: str = eqx.field(static=True)
     order: int = eqx.field(static=True)
     harmonics: int = eqx.field(static=True)
 
+    @property
+    def fit(self) -> tuple[str, ...]:
+        return self.transform.names
+
     def unpack(self, u):
-        vals = {}
-        for j, n in enumerate(self.fit):
-            vals[n] = (
-                self.ref[j] + self.mu_scale * u[j] if n == "mu1" else self.ref[j] * jnp.exp(u[j])
-            )
-        return self.car.replace(**vals)
+        return self.transform.car(self.car, u)
 
 
 def _ss_residuals(u, p: _SSProblem):
@@ -178,6 +176,114 @@ def _ss_res_jac(u, p):
     return r, J, ok
 
 
+def _problem(start, data, fit, method):
+    """The `_SSProblem` at ``start`` (sigma 1e-3 of each channel's spread where
+    not given) and the per-channel sigma used."""
+    cols = data[0].columns
+    omega = np.concatenate([d.omega for d in data])
+    z0 = np.concatenate([d.z0 for d in data])
+    values = np.concatenate([d.values for d in data])
+    H = max(d.n_harmonics for d in data)
+    given = data[0].sigma or {}
+    scale = {
+        ch: max(float(np.std(values[:, [c[0] == ch for c in cols]])), 1e-12)
+        if any(c[0] == ch for c in cols)
+        else 1.0
+        for ch in ("x1", "x2")
+    }
+    sig0 = {ch: given.get(ch, 1e-3 * scale[ch]) for ch in ("x1", "x2")}
+    prob = _SSProblem(
+        car=start,
+        transform=ParameterTransform.at(start, fit),
+        omega=jnp.asarray(omega),
+        z0=jnp.asarray(z0),
+        values=jnp.asarray(values),
+        sigma=_sigma_columns(sig0, cols),
+        mask=jnp.ones(len(omega), bool),
+        columns=cols,
+        method="asymptotic" if method != "exact" else "exact",
+        order=max(3, H),
+        harmonics=H,
+    )
+    if values.size <= len(fit):
+        raise QcarInputError(
+            f"too few stepped-sine values ({values.size}) for {len(fit)} parameters"
+        )
+    return prob, sig0
+
+
+def _sigma_columns(sig, cols):
+    return jnp.asarray([sig[c[0]] for c in cols])
+
+
+def _check_start(prob: _SSProblem, u0, method, warnings) -> _SSProblem:
+    """Where the closed form is not valid at the start: the exact orbits
+    (``auto``), or those points left out (``asymptotic``); QcarInputError where
+    the exact orbit escapes."""
+    _, _, ok = _ss_res_jac(jnp.asarray(u0), prob)
+    ok = np.asarray(ok)
+    if ok.all():
+        return prob
+    bad = ", ".join(f"{w:.4g}" for w in np.asarray(prob.omega)[~ok][:6])
+    if method == "auto":
+        warnings.append(
+            f"the closed form is not valid at omega = {bad} rad/s at the "
+            "start; fitted with the exact periodic orbits"
+        )
+        return dataclasses.replace(prob, method="exact")
+    if method == "asymptotic":
+        warnings.append(
+            f"the closed form is not valid at omega = {bad} rad/s at the "
+            "start; those points are left out (use method exact)"
+        )
+        return dataclasses.replace(prob, mask=jnp.asarray(ok))
+    raise QcarInputError(
+        f"no periodic orbit inside the tire's potential well at "
+        f"omega = {bad} rad/s from the start; give --init closer"
+    )
+
+
+def _lm(u, prob: _SSProblem, steps):
+    def rj(v):
+        r, J, _ = _ss_res_jac(jnp.asarray(v), prob)
+        return np.asarray(r), np.asarray(J)
+
+    n = max(int(np.prod(prob.values.shape)), 1)
+    return lm_host(u, rj, steps, n_used=n)
+
+
+def _solve(prob: _SSProblem, u0, steps, given, sig0):
+    """LM from ``u0``; then, where sigma is not given, sigma from the residuals
+    (RSS/(n - p) per channel) and LM once more. Returns (prob, u, r, J,
+    iterations, converged, sigma)."""
+    u, r, J, it, conv = _lm(u0, prob, steps)
+    if all(ch in given for ch in ("x1", "x2")):
+        return prob, u, r, J, it, conv, sig0
+    cols, m = prob.columns, np.asarray(prob.mask)
+    R = r.reshape(len(prob.omega), len(cols))[m] * np.asarray(prob.sigma)
+    sig = dict(sig0)
+    dof = max(R.size - len(prob.fit), 1) / R.size
+    for ch in ("x1", "x2"):
+        sel = [c[0] == ch for c in cols]
+        if ch not in given and any(sel):
+            sig[ch] = max(float(np.sqrt(np.mean(R[:, sel] ** 2) / dof)), 1e-300)
+    prob = dataclasses.replace(prob, sigma=_sigma_columns(sig, cols))
+    u, r, J, it2, conv = _lm(u, prob, steps)
+    return prob, u, r, J, it + it2, conv, sig
+
+
+def _covariance(prob: _SSProblem, u, J, warnings):
+    """(fitted car, covariance [SI^2]) by Gauss-Newton; identifiability warnings."""
+    H_ = J.T @ J
+    cov_u = np.linalg.pinv(H_, hermitian=True)
+    fitted = prob.unpack(jnp.asarray(u))
+    D = np.asarray(prob.transform.scales(fitted))
+    cov = cov_u * np.outer(D, D)
+    d = np.sqrt(np.maximum(np.diag(H_), 1e-300))
+    warnings += identifiability_warnings(prob.transform, fitted, cov, H_ / np.outer(d, d))
+    return fitted, cov
+
+
 def fit_stepped_sine(
     car: QuarterCar,
     data: SteppedSine | Sequence[SteppedSine],
@@ -195,8 +301,6 @@ def fit_stepped_sine(
     Returns a `FitResult` (``rms_residual`` per channel x1, x2; ``noise`` the
     per-channel sigma used).
     """
-    from ._uncertainty import identifiability_warnings
-
     t0 = time.perf_counter()
     data = [data] if isinstance(data, SteppedSine) else list(data)
     if not data:
@@ -204,128 +308,42 @@ def fit_stepped_sine(
     cols = data[0].columns
     if any(d.columns != cols for d in data):
         raise QcarInputError("stepped-sine files must have the same harmonic columns")
-    fit = _parse_fit(fit)
+    fit = parse_fit_names(fit)
     if method not in ("auto", "asymptotic", "exact"):
         raise QcarInputError(f"method {method!r}: use auto, asymptotic or exact")
-    start = _start_car(car, init)
-    omega = np.concatenate([d.omega for d in data])
-    z0 = np.concatenate([d.z0 for d in data])
-    values = np.concatenate([d.values for d in data])
-    H = max(d.n_harmonics for d in data)
-    order = max(3, H)
-    given = data[0].sigma or {}
-    scale = {
-        ch: max(float(np.std(values[:, [c[0] == ch for c in cols]])), 1e-12)
-        if any(c[0] == ch for c in cols)
-        else 1.0
-        for ch in ("x1", "x2")
-    }
-    sig0 = {ch: given.get(ch, 1e-3 * scale[ch]) for ch in ("x1", "x2")}
-    sigma_cols = lambda s: jnp.asarray([s[c[0]] for c in cols])
-    W = float(start.weight)
-    prob = _SSProblem(
-        car=start,
-        ref=jnp.asarray([float(getattr(start, n)) for n in fit]),
-        mu_scale=jnp.asarray(float(start.k1) ** 2 / (4 * W)),
-        omega=jnp.asarray(omega),
-        z0=jnp.asarray(z0),
-        values=jnp.asarray(values),
-        sigma=sigma_cols(sig0),
-        mask=jnp.ones(len(omega), bool),
-        fit=fit,
-        columns=cols,
-        method="asymptotic" if method != "exact" else "exact",
-        order=order,
-        harmonics=H,
-    )
-    if values.size <= len(fit):
-        raise QcarInputError(
-            f"too few stepped-sine values ({values.size}) for {len(fit)} parameters"
-        )
+    start = start_car(car, init)
+    prob, sig0 = _problem(start, data, fit, method)
     warnings: list[str] = []
     u0 = np.zeros(len(fit))
-    _, _, ok = _ss_res_jac(jnp.asarray(u0), prob)
-    ok = np.asarray(ok)
-    if not ok.all():
-        bad = ", ".join(f"{w:.4g}" for w in omega[~ok][:6])
-        if method == "auto":
-            prob = dataclasses.replace(prob, method="exact")
-            warnings.append(
-                f"the closed form is not valid at omega = {bad} rad/s at the "
-                "start; fitted with the exact periodic orbits"
-            )
-        elif method == "asymptotic":
-            prob = dataclasses.replace(prob, mask=jnp.asarray(ok))
-            warnings.append(
-                f"the closed form is not valid at omega = {bad} rad/s at the "
-                "start; those points are left out (use method exact)"
-            )
-        else:
-            raise QcarInputError(
-                f"no periodic orbit inside the tire's potential well at "
-                f"omega = {bad} rad/s from the start; give --init closer"
-            )
-
-    def rj(v):
-        r, J, _ = _ss_res_jac(jnp.asarray(v), prob)
-        return np.asarray(r), np.asarray(J)
-
-    u, r, J, it, conv = lm_host(u0, prob, steps, rj=rj)
-    # noise levels from the residuals where not given, then refine once
+    prob = _check_start(prob, u0, method, warnings)
+    prob, u, r, J, it, conv, sig = _solve(prob, u0, steps, data[0].sigma or {}, sig0)
     m = np.asarray(prob.mask)
-    if not all(ch in given for ch in ("x1", "x2")):
-        R = r.reshape(len(omega), len(cols))[m] * np.asarray(prob.sigma)
-        sig = dict(sig0)
-        dof = max(R.size - len(fit), 1) / R.size
-        for ch in ("x1", "x2"):
-            sel = [c[0] == ch for c in cols]
-            if ch not in given and any(sel):
-                sig[ch] = max(float(np.sqrt(np.mean(R[:, sel] ** 2) / dof)), 1e-300)
-        prob = dataclasses.replace(prob, sigma=sigma_cols(sig))
-        u, r, J, it2, conv = lm_host(u, prob, steps, rj=rj)
-        it += it2
-    else:
-        sig = sig0
     _, _, ok = _ss_res_jac(jnp.asarray(u), prob)
     if prob.method == "asymptotic" and not np.asarray(ok)[m].all():
         warnings.append(
             "the closed form is not valid at some points at the optimum; refit with method exact"
         )
-    H_ = J.T @ J
-    cov_u = np.linalg.pinv(H_, hermitian=True)
-    fitted = prob.unpack(jnp.asarray(u))
-    D = np.array([float(prob.mu_scale) if n == "mu1" else float(getattr(fitted, n)) for n in fit])
-    cov = cov_u * np.outer(D, D)
-    se = np.sqrt(np.maximum(np.diag(cov), 0))
-    d = np.sqrt(np.maximum(np.diag(H_), 1e-300))
-    warnings += identifiability_warnings(prob, fitted, cov, H_ / np.outer(d, d))
+    fitted, cov = _covariance(prob, u, J, warnings)
     if not conv:
         warnings.append(f"the optimizer did not converge in {steps} steps")
-    R = r.reshape(len(omega), len(cols))[m] * np.asarray(prob.sigma)
+    R = r.reshape(len(prob.omega), len(cols))[m] * np.asarray(prob.sigma)
     rms = {
         ch: float(np.sqrt(np.mean(R[:, [c[0] == ch for c in cols]] ** 2)))
         for ch in ("x1", "x2")
         if any(c[0] == ch for c in cols)
     }
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov / np.outer(se, se)
-    return FitResult(
-        car=fitted,
-        params=fitted.to_dict(),
-        fit=fit,
-        stderr={n: float(v) for n, v in zip(fit, se, strict=True)},
-        stderr_cramer_rao={n: float(v) for n, v in zip(fit, se, strict=True)},
-        correlation=corr.tolist(),
-        cov=cov,
+    return assemble_result(
+        fitted,
+        fit,
+        cov,
+        cov,
         loss=float(r @ r) / max(int(m.sum()) * len(cols), 1),
         rms_residual=rms,
-        converged=bool(conv),
-        iterations=int(it),
+        converged=conv,
+        iterations=it,
         seconds=time.perf_counter() - t0,
         warnings=warnings,
-        nuisance={},
         noise={(d.name or f"data{i}"): dict(sig) for i, d in enumerate(data)},
-        substeps=0,
         optimizer=f"lm ({prob.method})",
-        u=np.asarray(u),
+        u=u,
     )

@@ -26,19 +26,22 @@ number above 1e12).
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._fit import Problem, evaluate, log_residuals
+from ..model._unknowns import ParameterTransform
+from ._problem import Problem, evaluate, log_residuals
 
 UNIDENTIFIED_REL = 0.5
 SINGULAR_COND = 1e12
 
 
 @eqx.filter_jit
-def _z_products(u, prob: Problem, k: int, Jk):
+def z_products(u, prob: Problem, k: int, Jk):
     """A_k = J_k^T dr_k/dz_k (P x N_k): one VJP per parameter."""
     lg = prob.logs[k]
     f = lambda z: log_residuals(prob, u, k, z=z).ravel()
@@ -84,12 +87,12 @@ def fit_uncertainty(u, prob: Problem, *, z_noise: bool = True, rj=None, extra_co
         n_used += int(np.sum(np.asarray(lg.weight) > 0)) * len(lg.channels)
         sz = float(lg.sigma_z)
         if z_noise and prob.roads[k] is None and sz > 0:
-            A = np.asarray(_z_products(u, prob, k, jnp.asarray(J[row : row + m])))
+            A = np.asarray(z_products(u, prob, k, jnp.asarray(J[row : row + m])))
             B += sz**2 * (A @ A.T)
             # Hutchinson estimate of trace(J_z J_z^T) from random-sign probes
             # (same shapes as J: no new compilation)
             probe = rng.choice([-1.0, 1.0], size=J[row : row + m].shape)
-            Ap = np.asarray(_z_products(u, prob, k, jnp.asarray(probe)))
+            Ap = np.asarray(z_products(u, prob, k, jnp.asarray(probe)))
             extra += sz**2 * float(np.mean(np.sum(Ap**2, axis=1)))
         row += m
     cov_u_cr = H_inv
@@ -98,10 +101,10 @@ def fit_uncertainty(u, prob: Problem, *, z_noise: bool = True, rj=None, extra_co
         cov_u = cov_u + extra_cov_u
     P = prob.n_params
     car, _ = prob.unpack(u)
-    D = np.array([float(prob.mu_scale) if n == "mu1" else float(getattr(car, n)) for n in prob.fit])
+    D = np.asarray(prob.transform.scales(car))
     cov = cov_u[:P, :P] * np.outer(D, D)
     cov_cr = cov_u_cr[:P, :P] * np.outer(D, D)
-    warnings = identifiability_warnings(prob, car, cov, Hn[:P, :P])
+    warnings = identifiability_warnings(prob.transform, car, cov, Hn[:P, :P])
     expected = (n_used + extra) / max(n_used, 1)
     return {
         "cov": cov,
@@ -113,13 +116,15 @@ def fit_uncertainty(u, prob: Problem, *, z_noise: bool = True, rj=None, extra_co
     }
 
 
-def identifiability_warnings(prob: Problem, car, cov, Hn) -> list[str]:
-    """Warnings naming parameters the data do not identify."""
+def identifiability_warnings(transform: ParameterTransform, car, cov, Hn) -> list[str]:
+    """Warnings naming the parameters of ``transform`` that the data do not identify,
+    from the covariance ``cov`` [SI^2] at ``car`` and the normalised Fisher
+    information ``Hn`` (unit diagonal)."""
     out = []
     se = np.sqrt(np.maximum(np.diag(cov), 0))
-    for j, n in enumerate(prob.fit):
+    for j, n in enumerate(transform.names):
         v = float(getattr(car, n))
-        ref = max(abs(v), 0.1 * float(prob.mu_scale)) if n == "mu1" else abs(v)
+        ref = max(abs(v), 0.1 * float(transform.mu_scale)) if n == "mu1" else abs(v)
         rel = se[j] / ref if ref > 0 else np.inf
         if not np.isfinite(rel) or rel > UNIDENTIFIED_REL:
             out.append(
@@ -134,7 +139,7 @@ def identifiability_warnings(prob: Problem, car, cov, Hn) -> list[str]:
     w, V = np.linalg.eigh(Hn)
     if w.max() > 0 and (w.min() <= 0 or w.max() / w.min() > SINGULAR_COND):
         v = np.abs(V[:, 0])
-        names = [prob.fit[i] for i in np.flatnonzero(v > 0.3)]
+        names = [transform.names[i] for i in np.flatnonzero(v > 0.3)]
         msg = (
             f"the Fisher information is near-singular (condition number "
             f"{w.max() / max(w.min(), 1e-300):.3g}): the channels given do not separate "
@@ -159,8 +164,6 @@ def input_noise_bias(u, prob: Problem, r, J, *, probes: int = 16, seed: int = 0)
     Returns (delta_u, cov_delta): the correction and the sampling covariance
     of its probe average (to be added to the estimate's covariance).
     """
-    import dataclasses
-
     rng = np.random.default_rng(seed)
     H_inv = np.linalg.pinv(J.T @ J, hermitian=True)
     g0 = J.T @ r
@@ -188,3 +191,39 @@ def input_noise_bias(u, prob: Problem, r, J, *, probes: int = 16, seed: int = 0)
         samples.append(H_inv @ g)
     s = np.asarray(samples)
     return s.mean(axis=0), np.atleast_2d(np.cov(s.T, ddof=1)) / probes
+
+
+def apply_bias_correction(u, prob: Problem, r, J, unc, enabled, warnings, probes=16):
+    """Correct the errors-in-variables bias due to the noise of z (`input_noise_bias`)
+    when ``enabled`` and the residuals ``r`` are finite; appends to ``warnings``;
+    returns the new (u, r, J, unc, {name: applied correction [SI]})."""
+    if not enabled or not np.all(np.isfinite(r)):
+        return u, r, J, unc, {}
+    du, cdu = input_noise_bias(u, prob, r, J, probes=probes)
+    if not np.any(du):
+        return u, r, J, unc, {}
+    u_new = np.asarray(u) + du
+    r_new, J_new = evaluate(u_new, prob)
+    if not np.all(np.isfinite(r_new)):
+        warnings.append(
+            "the errors-in-variables correction was not applied (its model escaped the well)"
+        )
+        return u, r, J, unc, {}
+    unc_new = fit_uncertainty(u_new, prob, z_noise=True, rj=(r_new, J_new), extra_cov_u=cdu)
+    car0, _ = prob.unpack(jnp.asarray(u))
+    car1, _ = prob.unpack(jnp.asarray(u_new))
+    bias = {n: float(getattr(car1, n)) - float(getattr(car0, n)) for n in prob.fit}
+    se = np.sqrt(np.maximum(np.diag(unc_new["cov"]), 0))
+    big = [
+        f"{n} by {abs(bias[n]) / s:.2g}"
+        for n, s in zip(prob.fit, se, strict=True)
+        if s > 0 and abs(bias[n]) > s
+    ]
+    if big:
+        warnings.append(
+            "the noise of the measured z biases plain least squares (errors in variables) "
+            f"by more than a standard error ({', '.join(big)} standard errors); the estimates "
+            "are corrected to first order, but a larger residual bias is possible: a log "
+            "that excites the wheel hop, or a cleaner z, reduces it"
+        )
+    return u_new, r_new, J_new, unc_new, bias

@@ -1,6 +1,6 @@
 """Vehicle parameters (`QuarterCar`), presets and derived static quantities.
 
-Conventions (see MODEL.md): SI units, up positive, positions measured from the
+Conventions (see docs/model.md): SI units, up positive, positions measured from the
 configuration in which both springs are unstretched; x1 = tire elongation
 (negative = compression), x2 = absolute sprung-mass position. Tire force on the
 wheel: -(k1 x1 + mu1 x1^2).
@@ -16,15 +16,13 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .._errors import QcarInputError, check
+from .._arrays import as_float_array
+from .._errors import QcarInputError
+from ._equations import linear_matrices, require_equilibrium
+from ._linear import check_about, modal_eigen
 
 PARAM_NAMES = ("m1", "m2", "k1", "k2", "c2", "mu1", "g")
 DEFAULT_G = 9.81
-
-
-def _arr(x):
-    # strong (non-weak) default float dtype: Python floats and arrays share one cache entry
-    return jnp.asarray(x, dtype=float)
 
 
 class QuarterCar(eqx.Module):
@@ -41,13 +39,13 @@ class QuarterCar(eqx.Module):
     of vehicles is a QuarterCar whose fields have a leading axis.
     """
 
-    m1: jnp.ndarray = eqx.field(converter=_arr)
-    m2: jnp.ndarray = eqx.field(converter=_arr)
-    k1: jnp.ndarray = eqx.field(converter=_arr)
-    k2: jnp.ndarray = eqx.field(converter=_arr)
-    c2: jnp.ndarray = eqx.field(converter=_arr)
-    mu1: jnp.ndarray = eqx.field(converter=_arr)
-    g: jnp.ndarray = eqx.field(converter=_arr, default=DEFAULT_G)
+    m1: jnp.ndarray = eqx.field(converter=as_float_array)
+    m2: jnp.ndarray = eqx.field(converter=as_float_array)
+    k1: jnp.ndarray = eqx.field(converter=as_float_array)
+    k2: jnp.ndarray = eqx.field(converter=as_float_array)
+    c2: jnp.ndarray = eqx.field(converter=as_float_array)
+    mu1: jnp.ndarray = eqx.field(converter=as_float_array)
+    g: jnp.ndarray = eqx.field(converter=as_float_array, default=DEFAULT_G)
 
     # -- construction -----------------------------------------------------
     @classmethod
@@ -84,7 +82,9 @@ class QuarterCar(eqx.Module):
 
     @classmethod
     def from_json(cls, path: str | Path, *, base: QuarterCar | None = None) -> QuarterCar:
-        """Load from a JSON object with keys ``m1 m2 k1 k2 c2 mu1`` (optional ``g``)."""
+        """Load from a JSON object with keys ``m1 m2 k1 k2 c2 mu1`` (optional ``g``), or
+        from a document that holds such an object under ``params`` (a ``qcar fit`` or
+        ``qcar normal-form`` result, docs/formats.md), so a fitted vehicle is used as is."""
         try:
             text = Path(path).read_text()
         except OSError as e:
@@ -98,6 +98,13 @@ class QuarterCar(eqx.Module):
             ) from e
         if not isinstance(d, dict):
             raise QcarInputError(f"parameter file {str(path)!r} must hold a JSON object")
+        if "fleet" in d and isinstance(d["fleet"], dict) and "params" not in d:
+            raise QcarInputError(
+                f"parameter file {str(path)!r} is a fleet fit (vehicles "
+                f"{', '.join(map(str, d['fleet']))}); give one vehicle's parameters"
+            )
+        if isinstance(d.get("params"), dict) and not set(d) & set(PARAM_NAMES):
+            d = d["params"]  # a result document (qcar fit, normal-form)
         return cls.from_dict(d, base=base)
 
     def to_dict(self) -> dict[str, float]:
@@ -120,39 +127,46 @@ class QuarterCar(eqx.Module):
         """k1^2 - 4 mu1 W [N^2/m^2]; a static equilibrium exists iff it is >= 0."""
         return self.k1**2 - 4.0 * self.mu1 * self.weight
 
-    def kappa(self):
-        """Tangent tire stiffness at the static equilibrium, sqrt(k1^2 - 4 mu1 W) [N/m]."""
-        disc = self.equilibrium_discriminant()
-        disc = check(disc, disc < 0, "no static equilibrium: k1^2 < 4 mu1 (m1+m2) g")
-        return jnp.sqrt(disc)
+    def equilibrium_exists(self):
+        """True where a static equilibrium exists: k1^2 >= 4 mu1 W, i.e. mu1 <= `mu1_limit`."""
+        return self.equilibrium_discriminant() >= 0
+
+    def mu1_limit(self):
+        """The largest mu1 with a static equilibrium, k1^2 / (4 W) [N/m^2]."""
+        return self.k1**2 / (4.0 * self.weight)
 
     def static_equilibrium(self):
-        """Exact static equilibrium ``(x1s, x2s, kappa)``.
+        """Exact static equilibrium ``(x1s, x2s, kappa)``; pure (no check, no callback).
 
         x1s = -2W / (k1 + kappa) is the static tire elongation [m] (negative:
-        compressed), x2s = x1s - m2 g / k2 the sprung-mass position [m], kappa
-        the tangent tire stiffness [N/m]. Cancellation-free for any mu1.
-        """
-        kap = self.kappa()
-        x1s = -2.0 * self.weight / (self.k1 + kap)
-        x2s = x1s - self.m2 * self.g / self.k2
-        return x1s, x2s, kap
-
-    def static_equilibrium_unchecked(self):
-        """``(x1s, x2s, kappa, ok)`` as `static_equilibrium`, without its runtime check.
-
-        No host callback, so it suits optimisers and persistently cached sweeps.
-        ``ok`` is False where no equilibrium exists (k1^2 < 4 mu1 W); there the
-        values are finite but meaningless (kappa taken as k1) and gradients stay finite.
+        compressed), x2s = x1s - m2 g / k2 the sprung-mass position [m], kappa =
+        sqrt(k1^2 - 4 mu1 W) = k1 + 2 mu1 x1s the tangent tire stiffness [N/m].
+        Cancellation-free for any mu1. Where no equilibrium exists
+        (`equilibrium_exists` False) all three are NaN, with finite (zero) gradients.
+        The public entry points check it (`validate` on the host, or
+        `require_equilibrium` under jit).
         """
         disc = self.equilibrium_discriminant()
         ok = disc >= 0
         kap = jnp.sqrt(jnp.where(ok, disc, self.k1**2))
         x1s = -2.0 * self.weight / (self.k1 + kap)
         x2s = x1s - self.m2 * self.g / self.k2
-        return x1s, x2s, kap, ok
+        nan = jnp.nan
+        return jnp.where(ok, x1s, nan), jnp.where(ok, x2s, nan), jnp.where(ok, kap, nan)
 
-    def escape(self):
+    def kappa(self):
+        """Tangent tire stiffness at the static equilibrium, sqrt(k1^2 - 4 mu1 W) [N/m]
+        (the third item of `static_equilibrium`; NaN where none exists)."""
+        return self.static_equilibrium()[2]
+
+    def static_equilibrium_unchecked(self):
+        """Deprecated alias: ``(*static_equilibrium(), equilibrium_exists())``.
+
+        `static_equilibrium` itself is now callback-free (NaN where no equilibrium exists).
+        """
+        return (*self.static_equilibrium(), self.equilibrium_exists())
+
+    def escape(self, static=None):
         """The cubic tire potential's saddle and well depth ``(saddle_x1, well_depth)``.
 
         saddle_x1 = x1s - kappa/mu1 [m]: the other root of mu1 x^2 + k1 x + W = 0,
@@ -160,9 +174,9 @@ class QuarterCar(eqx.Module):
         (compression side for mu1 > 0, tension side for mu1 < 0); beyond it the
         tire cannot push the wheel back. well_depth = kappa^3 / (6 mu1^2) [J],
         the potential barrier of V(xi) = kappa xi^2/2 + mu1 xi^3/3. Infinite
-        (saddle at -inf) for mu1 = 0.
+        (saddle at -inf) for mu1 = 0. ``static``: `static_equilibrium` if already computed.
         """
-        x1s, _, kap = self.static_equilibrium()
+        x1s, _, kap = self.static_equilibrium() if static is None else static
         safe_mu = jnp.where(self.mu1 == 0, 1.0, self.mu1)
         saddle = jnp.where(self.mu1 == 0, -jnp.inf, x1s - kap / safe_mu)
         depth = jnp.where(self.mu1 == 0, jnp.inf, kap**3 / (6.0 * safe_mu**2))
@@ -175,9 +189,9 @@ class QuarterCar(eqx.Module):
         small-oscillation frequencies); ``about="origin"`` uses k1 (the paper's
         expansion about x = 0).
         """
-        from ._normal_form import modal_eigen, stiffness_matrices
-
-        M, _, K = stiffness_matrices(self, about)
+        check_about(about)
+        kt = self.k1 if about == "origin" else require_equilibrium(self)[2]
+        M, _, K = linear_matrices(self, kt)
         lam, _ = modal_eigen(M, K)
         return jnp.sqrt(lam[0]), jnp.sqrt(lam[1])
 
@@ -199,10 +213,9 @@ def validate(car: QuarterCar) -> QuarterCar:
             raise QcarInputError(f"parameter {k} = {_fmt(d[k])} must be positive")
     if np.any(d["c2"] < 0):
         raise QcarInputError(f"parameter c2 = {_fmt(d['c2'])} must be non-negative")
-    W = (d["m1"] + d["m2"]) * d["g"]
-    bad = d["k1"] ** 2 < 4 * d["mu1"] * W
-    if np.any(bad):
-        lim = d["k1"] ** 2 / (4 * W)
+    ok = np.asarray(car.equilibrium_exists())
+    if not np.all(ok):
+        lim = np.asarray(car.mu1_limit())
         raise QcarInputError(
             f"no static equilibrium: k1^2 < 4 mu1 (m1+m2) g for mu1 = {_fmt(d['mu1'])}; "
             f"the tire cannot carry the weight. mu1 must be <= k1^2/(4 (m1+m2) g) = {_fmt(lim)}"
@@ -225,9 +238,9 @@ PRESETS: dict[str, dict] = {
     "passenger": {
         "values": dict(m1=40.0, m2=300.0, k1=2.0e5, k2=2.0e4, c2=1500.0, mu1=1.0e6, g=DEFAULT_G),
         "source": (
-            "qcar FORMATS.md reference car; m1, m2, k1, k2, c2 are the textbook "
+            "qcar docs/formats.md reference car; m1, m2, k1, k2, c2 are the textbook "
             "mid-size passenger-car quarter (e.g. Rajamani, Vehicle Dynamics and "
-            "Control, 2006, ch. 9 ranges); mu1 = 1e6 N/m^2 gives kappa/k1 = 0.82 (MODEL.md)"
+            "Control, 2006, ch. 9 ranges); mu1 = 1e6 N/m^2 gives kappa/k1 = 0.82 (docs/model.md)"
         ),
     },
     "truck": {

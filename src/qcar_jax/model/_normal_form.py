@@ -27,53 +27,22 @@ import jax.numpy as jnp
 
 from .._errors import warn_if_float32
 from ._car import QuarterCar
+from ._equations import linear_matrices, require_equilibrium
+from ._linear import check_about, modal_eigen, tire_stiffness
 
 EIGENVECTOR_SCALING = (
     "columns of P scaled so that the suspension compression q1 - q2 is -1 in mode 1 "
     "(body bounce) and +1 in mode 2 (wheel hop); q = x - x_ref, x_ref the expansion point"
 )
 
-ABOUT = ("equilibrium", "origin")
 
+def stiffness_matrices(car: QuarterCar, about: str = "equilibrium", kappa=None):
+    """(M, C, K) of the linearised system about ``about`` (2x2 arrays, SI units).
 
-def _check_about(about: str) -> None:
-    if about not in ABOUT:
-        raise ValueError(f"about must be 'equilibrium' or 'origin', got {about!r}")
-
-
-def stiffness_matrices(car: QuarterCar, about: str = "equilibrium"):
-    """(M, C, K) of the linearised system about ``about`` (2x2 arrays, SI units)."""
-    _check_about(about)
-    kt = car.kappa() if about == "equilibrium" else car.k1
-    z = jnp.zeros_like(car.m1)
-    M = jnp.array([[car.m1, z], [z, car.m2]])
-    C = car.c2 * jnp.array([[1.0, -1.0], [-1.0, 1.0]], dtype=jnp.result_type(car.c2, float))
-    K = jnp.array([[kt + car.k2, -car.k2], [-car.k2, car.k2]])
-    return M, C, K
-
-
-def modal_eigen(M, K):
-    """Eigenvalues (ascending, omega_j^2) and scaled eigenvectors P of A = M^-1 K.
-
-    Closed form, cancellation-free, differentiable. For A = [[a11, a12], [a21,
-    a22]] with a21 < 0, the vector (lambda - a22, a21) solves (A - lambda) v = 0
-    and has v1 - v2 = lambda, which makes the deflection scaling exact.
+    `linear_matrices` at the expansion's tire stiffness (`tire_stiffness`); ``kappa``
+    the equilibrium's tangent stiffness if already computed.
     """
-    m1, m2 = M[0, 0], M[1, 1]
-    a11, a12 = K[0, 0] / m1, K[0, 1] / m1
-    a21, a22 = K[1, 0] / m2, K[1, 1] / m2
-    tr = a11 + a22
-    det = a11 * a22 - a12 * a21
-    sq = jnp.sqrt((a11 - a22) ** 2 + 4.0 * a12 * a21)  # Delta > 0 always (erratum 4)
-    lam2 = 0.5 * (tr + sq)
-    lam1 = det / lam2
-    P = jnp.array(
-        [
-            [(a22 - lam1) / lam1, (lam2 - a22) / lam2],
-            [-a21 / lam1, a21 / lam2],
-        ]
-    )
-    return jnp.stack([lam1, lam2]), P
+    return linear_matrices(car, tire_stiffness(car, about, kappa))
 
 
 class NormalForm(eqx.Module):
@@ -129,12 +98,18 @@ def normal_form(car: QuarterCar, about: str = "equilibrium") -> NormalForm:
     """Modal form of ``car`` about the static equilibrium (default) or about x = 0.
 
     Jittable, vmappable over a batch of cars (``jax.vmap(normal_form)``) and
-    differentiable in every parameter.
+    differentiable in every parameter. Raises (also under jit) where no static
+    equilibrium exists.
     """
-    _check_about(about)
+    check_about(about)
     warn_if_float32(car.k1)
-    x1s, x2s, kap = car.static_equilibrium()
-    M, C, K = stiffness_matrices(car, about)
+    return build_normal_form(car, about, require_equilibrium(car))
+
+
+def build_normal_form(car: QuarterCar, about: str, static) -> NormalForm:
+    """`normal_form` from a computed ``static`` = (x1s, x2s, kappa) (pure, no check)."""
+    x1s, x2s, kap = static
+    M, C, K = stiffness_matrices(car, about, kap)
     lam, P = modal_eigen(M, K)
     detP = P[0, 0] * P[1, 1] - P[0, 1] * P[1, 0]
     Q = jnp.array([[P[1, 1], -P[0, 1]], [-P[1, 0], P[0, 0]]]) / detP

@@ -4,70 +4,108 @@ Every road is an `equinox.Module` (a PyTree: its numbers are arrays, so new
 values do not recompile) with ``road(t) -> (z, zdot, zddot)`` in [m], [m/s],
 [m/s^2], consistent with each other (derivatives are exact derivatives of the
 same smooth z). ``t`` is a scalar time [s]; use ``jax.vmap`` for arrays.
+
+Equinox's abstract/final pattern: `AbstractRoad` (alias `Road`) declares the
+interface (``__call__`` and ``duration`` abstract, ``z`` concrete and never
+overridden); `Harmonic`, `Bump`, `Chirp`, `ISO8608` and `Sampled` are final.
+A road known only through z(t) gets its derivatives by forward-mode
+differentiation with `forward_derivatives`. `RoadSpectrum` describes the ISO
+8608 spectrum an `ISO8608` realisation samples (the spectrum itself: _iso8608).
 """
 
 from __future__ import annotations
 
+import abc
 import math
+from collections.abc import Callable
+from typing import final
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._arrays import as_float_array
 from .._errors import QcarInputError
+from .._io import read_table
+from ._iso8608 import (
+    ISO8608_N_MAX,
+    ISO8608_N_MIN,
+    band_of_lines,
+    band_power,
+    check_speed_band,
+    displacement_psd_spatial,
+    displacement_psd_temporal,
+    iso8608_gd0,
+    sub_band_lines,
+    white_velocity_intensity,
+)
+from ._spline import evaluate, natural_spline_second_derivatives
 
 
-def _f(x):
-    return jnp.asarray(x, dtype=float)
+def forward_derivatives(z: Callable, t):
+    """(z(t), z'(t), z''(t)) of a scalar function ``z`` of time by nested
+    forward-mode differentiation (two `jax.jvp`): for roads defined by z alone."""
+    t = as_float_array(t)
+    dz = lambda s: jax.jvp(z, (s,), (jnp.ones_like(s),))
+    (z0, zd), (_, zdd) = jax.jvp(dz, (t,), (jnp.ones_like(t),))
+    return z0, zd, zdd
 
 
-class Road(eqx.Module):
-    """Base class of ground inputs. Subclasses implement ``z(t)``; derivatives
-    default to forward-mode differentiation of ``z``, and may be overridden."""
+class AbstractRoad(eqx.Module):
+    """Interface of ground inputs (abstract; the concrete roads are final).
 
-    def z(self, t):
-        raise NotImplementedError
+    Subclasses implement ``__call__(t) -> (z, z', z'')`` [m, m/s, m/s^2] at a
+    scalar time t [s] (`forward_derivatives` gives the derivatives of a road
+    defined by z alone) and ``duration()``.
+    """
 
+    @abc.abstractmethod
     def __call__(self, t):
         """(z, z', z'') at time t [s]."""
-        t = jnp.asarray(t, dtype=float)
-        dz = lambda s: jax.jvp(self.z, (s,), (jnp.ones_like(s),))
-        (z, zd), (_, zdd) = jax.jvp(dz, (t,), (jnp.ones_like(t),))
-        return z, zd, zdd
 
+    @abc.abstractmethod
     def duration(self) -> float | None:
         """Natural end of the input [s] (None: unbounded)."""
-        return None
-
-
-class Harmonic(Road):
-    """z = z0 cos(omega t): amplitude ``z0`` [m], angular frequency ``omega`` [rad/s]."""
-
-    z0: jnp.ndarray = eqx.field(converter=_f)
-    omega: jnp.ndarray = eqx.field(converter=_f)
 
     def z(self, t):
-        return self.z0 * jnp.cos(self.omega * t)
+        """Ground height z(t) [m]."""
+        return self(t)[0]
+
+
+Road = AbstractRoad
+"""The name users know for `AbstractRoad` (``isinstance(road, qcar_jax.Road)``)."""
+
+
+@final
+class Harmonic(AbstractRoad):
+    """z = z0 cos(omega t): amplitude ``z0`` [m], angular frequency ``omega`` [rad/s]."""
+
+    z0: jnp.ndarray = eqx.field(converter=as_float_array)
+    omega: jnp.ndarray = eqx.field(converter=as_float_array)
 
     def __call__(self, t):
-        t = jnp.asarray(t, dtype=float)
+        t = as_float_array(t)
         c, s = jnp.cos(self.omega * t), jnp.sin(self.omega * t)
         return self.z0 * c, -self.z0 * self.omega * s, -self.z0 * self.omega**2 * c
 
+    def duration(self):
+        return None
 
-class Bump(Road):
+
+@final
+class Bump(AbstractRoad):
     """A (1 - cos) bump of ``height`` [m] and ``length`` [m] crossed at ``speed``
     [m/s], reached at time ``start`` [s]: z = h/2 (1 - cos(2 pi v (t - start)/L))
     for 0 <= t - start <= L/v, zero elsewhere (z, z' continuous)."""
 
-    height: jnp.ndarray = eqx.field(converter=_f)
-    length: jnp.ndarray = eqx.field(converter=_f)
-    speed: jnp.ndarray = eqx.field(converter=_f)
-    start: jnp.ndarray = eqx.field(converter=_f, default=0.0)
+    height: jnp.ndarray = eqx.field(converter=as_float_array)
+    length: jnp.ndarray = eqx.field(converter=as_float_array)
+    speed: jnp.ndarray = eqx.field(converter=as_float_array)
+    start: jnp.ndarray = eqx.field(converter=as_float_array, default=0.0)
 
     def __call__(self, t):
-        t = jnp.asarray(t, dtype=float)
+        t = as_float_array(t)
         w = 2 * jnp.pi * self.speed / self.length
         s = t - self.start
         on = (s >= 0) & (s <= self.length / self.speed)
@@ -77,24 +115,26 @@ class Bump(Road):
         zdd = jnp.where(on, h2 * w**2 * jnp.cos(w * s), 0.0)
         return z, zd, zdd
 
-    def z(self, t):
-        return self(t)[0]
-
     def duration(self):
         return float(self.start + self.length / self.speed)
 
 
-class Chirp(Road):
+@final
+class Chirp(AbstractRoad):
     """Exponential sine sweep z = z0 sin(phi(t)) from ``f0`` to ``f1`` [Hz] over
     ``duration`` [s]: phi = 2 pi f0 T/ln(f1/f0) (exp(t ln(f1/f0)/T) - 1), so the
     instantaneous frequency is f0 (f1/f0)^(t/T). Starts at z = 0 with phase 0."""
 
-    z0: jnp.ndarray = eqx.field(converter=_f)
-    f0: jnp.ndarray = eqx.field(converter=_f)
-    f1: jnp.ndarray = eqx.field(converter=_f)
-    length_s: jnp.ndarray = eqx.field(converter=_f)
+    z0: jnp.ndarray = eqx.field(converter=as_float_array)
+    f0: jnp.ndarray = eqx.field(converter=as_float_array)
+    f1: jnp.ndarray = eqx.field(converter=as_float_array)
+    length_s: jnp.ndarray = eqx.field(converter=as_float_array)
 
-    def z(self, t):
+    def __call__(self, t):
+        return forward_derivatives(self.displacement, t)
+
+    def displacement(self, t):
+        """z(t) [m] (the one formula; `__call__` differentiates it)."""
         r = jnp.log(self.f1 / self.f0) / self.length_s
         phi = 2 * jnp.pi * self.f0 * jnp.expm1(r * t) / r
         return self.z0 * jnp.sin(phi)
@@ -103,20 +143,8 @@ class Chirp(Road):
         return float(self.length_s)
 
 
-ISO8608_CLASSES = "ABCDEFGH"
-ISO8608_N0 = 0.1  # reference spatial frequency [cycles/m]
-
-
-def iso8608_gd0(road_class: str) -> float:
-    """Geometric-mean displacement PSD Gd(n0) [m^3] of an ISO 8608 class A..H:
-    16e-6 * 4^k for the k-th class (A: 16e-6, B: 64e-6, C: 256e-6, ...)."""
-    c = str(road_class).upper()
-    if len(c) != 1 or c not in ISO8608_CLASSES:
-        raise QcarInputError(f"unknown ISO 8608 road class {road_class!r}; use one of A-H")
-    return 16e-6 * 4 ** ISO8608_CLASSES.index(c)
-
-
-class ISO8608(Road):
+@final
+class ISO8608(AbstractRoad):
     """Random road of an ISO 8608 class at a vehicle ``speed`` [m/s], realised as a
     sum of sinusoids z(t) = sum_i a_i cos(2 pi n_i v t + phi_i).
 
@@ -129,11 +157,11 @@ class ISO8608(Road):
     Build with `ISO8608.make`.
     """
 
-    gd0: jnp.ndarray = eqx.field(converter=_f)
-    speed: jnp.ndarray = eqx.field(converter=_f)
-    n: jnp.ndarray = eqx.field(converter=_f)
-    amplitude: jnp.ndarray = eqx.field(converter=_f)
-    phase: jnp.ndarray = eqx.field(converter=_f)
+    gd0: jnp.ndarray = eqx.field(converter=as_float_array)
+    speed: jnp.ndarray = eqx.field(converter=as_float_array)
+    n: jnp.ndarray = eqx.field(converter=as_float_array)
+    amplitude: jnp.ndarray = eqx.field(converter=as_float_array)
+    phase: jnp.ndarray = eqx.field(converter=as_float_array)
 
     @classmethod
     def make(
@@ -142,49 +170,45 @@ class ISO8608(Road):
         speed: float = 20.0,
         seed: int = 0,
         *,
-        n_min: float = 0.011,
-        n_max: float = 2.83,
+        n_min: float = ISO8608_N_MIN,
+        n_max: float = ISO8608_N_MAX,
         components: int = 1000,
     ) -> ISO8608:
         """A realisation of class ``road_class`` at ``speed`` [m/s] (ISO 8608
         band 0.011-2.83 cycles/m by default)."""
         gd0 = iso8608_gd0(road_class)
-        if not (speed > 0 and math.isfinite(speed)):
-            raise QcarInputError(f"road speed = {speed!r} must be positive and finite")
-        if not (0 < n_min < n_max):
-            raise QcarInputError(f"need 0 < n_min < n_max, got {n_min}, {n_max}")
-        edges = np.geomspace(n_min, n_max, components + 1)
-        n = np.sqrt(edges[:-1] * edges[1:])
-        power = gd0 * ISO8608_N0**2 * (1 / edges[:-1] - 1 / edges[1:])
-        amp = np.sqrt(2 * power)
+        check_speed_band(speed, n_min, n_max)
+        n, edges = sub_band_lines(n_min, n_max, components)
+        amp = np.sqrt(2 * band_power(gd0, edges[:-1], edges[1:]))
         phase = np.random.default_rng(seed).uniform(0, 2 * np.pi, components)
         return cls(gd0=gd0, speed=speed, n=n, amplitude=amp, phase=phase)
 
     def psd_displacement_spatial(self, n):
         """Gd(n) [m^3] (one-sided, cycles/m)."""
-        return self.gd0 * (n / ISO8608_N0) ** -2
+        return displacement_psd_spatial(self.gd0, n)
 
     def psd_displacement(self, f):
         """One-sided temporal displacement PSD Gz(f) = Gd(f/v)/v [m^2/Hz], f in Hz."""
-        return self.psd_displacement_spatial(f / self.speed) / self.speed
+        return displacement_psd_temporal(self.gd0, self.speed, f)
 
     def white_velocity_intensity(self):
         """Two-sided intensity W = 2 pi^2 Gd(n0) n0^2 v [m^2/s] of the (white) road velocity."""
-        return 2 * jnp.pi**2 * self.gd0 * ISO8608_N0**2 * self.speed
+        return white_velocity_intensity(self.gd0, self.speed)
 
     def __call__(self, t):
-        t = jnp.asarray(t, dtype=float)
+        t = as_float_array(t)
         w = 2 * jnp.pi * self.n * self.speed
         arg = w * t + self.phase
         c, s = jnp.cos(arg), jnp.sin(arg)
         a = self.amplitude
         return jnp.sum(a * c), -jnp.sum(a * w * s), -jnp.sum(a * w**2 * c)
 
-    def z(self, t):
-        return self(t)[0]
+    def duration(self):
+        return None
 
 
-class Sampled(Road):
+@final
+class Sampled(AbstractRoad):
     """A measured profile: samples ``(t_k, z_k)`` joined by a natural cubic spline,
     so z, z' and z'' are continuous and consistent (z'' piecewise linear).
     Outside [t_0, t_end] the spline's end cubic is extrapolated. Times must be
@@ -199,42 +223,73 @@ class Sampled(Road):
 
     @classmethod
     def from_samples(cls, t, z) -> Sampled:
-        t = jnp.asarray(t, dtype=float)
-        z = jnp.asarray(z, dtype=float)
+        t = as_float_array(t)
+        z = as_float_array(z)
         return cls(t=t, zk=z, m=natural_spline_second_derivatives(t, z))
 
     def __call__(self, t):
-        t = jnp.asarray(t, dtype=float)
-        i = jnp.clip(jnp.searchsorted(self.t, t, side="right") - 1, 0, self.t.shape[0] - 2)
-        t0, t1 = self.t[i], self.t[i + 1]
-        h = t1 - t0
-        a, b = (t1 - t) / h, (t - t0) / h
-        z0, z1, m0, m1 = self.zk[i], self.zk[i + 1], self.m[i], self.m[i + 1]
-        z = a * z0 + b * z1 + ((a**3 - a) * m0 + (b**3 - b) * m1) * h**2 / 6
-        zd = (z1 - z0) / h + ((1 - 3 * a**2) * m0 + (3 * b**2 - 1) * m1) * h / 6
-        zdd = a * m0 + b * m1
-        return z, zd, zdd
-
-    def z(self, t):
-        return self(t)[0]
+        return evaluate(self.t, self.zk, self.m, as_float_array(t))
 
     def duration(self):
         return float(self.t[-1])
 
 
-def natural_spline_second_derivatives(t, z):
-    """Second derivatives at the knots of the natural cubic spline through (t, z)."""
-    h = jnp.diff(t)
-    n = t.shape[0]
-    if n < 3:
-        return jnp.zeros_like(z)
-    rhs = 6 * (jnp.diff(z)[1:] / h[1:] - jnp.diff(z)[:-1] / h[:-1])
-    d = 2 * (h[:-1] + h[1:])
-    dl = jnp.concatenate([jnp.zeros(1, h.dtype), h[1:-1]])
-    du = jnp.concatenate([h[1:-1], jnp.zeros(1, h.dtype)])
-    inner = jax.lax.linalg.tridiagonal_solve(dl, d, du, rhs[:, None])[:, 0]
-    zero = jnp.zeros(1, z.dtype)
-    return jnp.concatenate([zero, inner, zero])
+@final
+class RoadSpectrum(eqx.Module):
+    """ISO 8608-type road spectrum: Gd(n) = gd0 (n/n0)^-2 [m^3] for n in
+    [n_min, n_max] cycles/m (n0 = 0.1), driven over at ``speed`` [m/s].
+
+    ``method="white"`` evaluations ignore the band (unbounded white road
+    velocity of two-sided intensity `white_velocity_intensity`).
+    """
+
+    gd0: jnp.ndarray = eqx.field(converter=as_float_array)
+    speed: jnp.ndarray = eqx.field(converter=as_float_array)
+    n_min: jnp.ndarray = eqx.field(converter=as_float_array, default=ISO8608_N_MIN)
+    n_max: jnp.ndarray = eqx.field(converter=as_float_array, default=ISO8608_N_MAX)
+
+    @classmethod
+    def iso8608(
+        cls,
+        road_class: str,
+        speed: float,
+        *,
+        n_min: float = ISO8608_N_MIN,
+        n_max: float = ISO8608_N_MAX,
+    ) -> RoadSpectrum:
+        """Class ``A``..``H`` at ``speed`` [m/s] on the band [n_min, n_max] cycles/m."""
+        gd0 = iso8608_gd0(road_class)
+        check_speed_band(speed, n_min, n_max)
+        return cls(gd0=gd0, speed=speed, n_min=n_min, n_max=n_max)
+
+    @classmethod
+    def from_road(cls, road: ISO8608) -> RoadSpectrum:
+        """The spectrum a sum-of-sinusoids `ISO8608` realisation samples (same
+        class, speed and band edges)."""
+        lo, hi = band_of_lines(road.n)
+        return cls(gd0=road.gd0, speed=road.speed, n_min=lo, n_max=hi)
+
+    def white_velocity_intensity(self):
+        """W = 2 pi^2 Gd(n0) n0^2 v [m^2/s]: two-sided PSD of the road velocity."""
+        return white_velocity_intensity(self.gd0, self.speed)
+
+    def band_hz(self):
+        """Temporal band (n_min v, n_max v) [Hz]."""
+        return self.n_min * self.speed, self.n_max * self.speed
+
+    def psd_displacement(self, f):
+        """One-sided displacement PSD Gz(f) = Gd(f/v)/v [m^2/Hz] inside the band, 0 outside."""
+        f = as_float_array(f)
+        fa, fb = self.band_hz()
+        inside = (f >= fa) & (f <= fb)
+        fs = jnp.where(inside, f, 1.0)
+        return jnp.where(inside, displacement_psd_temporal(self.gd0, self.speed, fs), 0.0)
+
+    def psd_velocity(self, f):
+        """One-sided road-velocity PSD (2 pi f)^2 Gz(f) [m^2/s^2/Hz]: 2 W inside the band."""
+        f = as_float_array(f)
+        fa, fb = self.band_hz()
+        return jnp.where((f >= fa) & (f <= fb), 2 * self.white_velocity_intensity(), 0.0)
 
 
 # --------------------------------------------------------------------------
@@ -249,8 +304,8 @@ _ROAD_KEYS = {
 }
 
 
-def parse_road(spec: str) -> Road:
-    """Parse a ``--road`` spec (see FORMATS.md) into a `Road`.
+def parse_road(spec: str) -> AbstractRoad:
+    """Parse a ``--road`` spec (see docs/formats.md) into a road.
 
     ``harmonic:z0=0.01,omega=30`` (or ``f=`` in Hz), ``bump:height=0.05,length=1,
     speed=5,start=1``, ``chirp:z0=0.005,f0=0.5,f1=20,duration=20``,
@@ -267,8 +322,6 @@ def parse_road(spec: str) -> Road:
     if kind == "file":
         if not rest:
             raise QcarInputError("malformed road spec 'file:': missing path")
-        from .._io import read_table
-
         cols = read_table(rest, required=("t", "z"), allow_other=True, what="road file")
         return Sampled.from_samples(cols["t"], cols["z"])
     if kind not in _ROAD_KEYS:
@@ -276,6 +329,13 @@ def parse_road(spec: str) -> Road:
             f"unknown road kind {kind!r} in {spec!r}; use one of "
             f"{', '.join(list(_ROAD_KEYS) + ['file'])}"
         )
+    kv = _SpecValues(spec, road_spec_keys(spec, kind, rest))
+    return _ROAD_BUILDERS[kind](kv)
+
+
+def road_spec_keys(spec: str, kind: str, rest: str) -> dict[str, str]:
+    """The ``key=value`` pairs of a road spec of ``kind`` (after the colon),
+    checked: well formed, none twice, all known, none required missing."""
     kv: dict[str, str] = {}
     for item in filter(None, (s.strip() for s in rest.split(","))):
         k, eq, v = item.partition("=")
@@ -300,8 +360,20 @@ def parse_road(spec: str) -> Road:
     missing = sorted(need - set(kv))
     if missing:
         raise QcarInputError(f"road spec {spec!r}: missing key(s) {', '.join(missing)}")
+    return kv
 
-    def num(k, positive=False, nonneg=False):
+
+class _SpecValues:
+    """The checked key=value pairs of one road spec, read as numbers."""
+
+    def __init__(self, spec: str, kv: dict[str, str]):
+        self.spec, self.kv = spec, kv
+
+    def __contains__(self, k: str) -> bool:
+        return k in self.kv
+
+    def num(self, k, positive=False, nonneg=False) -> float:
+        spec, kv = self.spec, self.kv
         try:
             x = float(kv[k])
         except ValueError:
@@ -314,40 +386,58 @@ def parse_road(spec: str) -> Road:
             raise QcarInputError(f"road spec {spec!r}: {k}={kv[k]} must be non-negative")
         return x
 
-    if kind == "harmonic":
-        omega = num("omega", nonneg=True) if "omega" in kv else 2 * math.pi * num("f", nonneg=True)
-        return Harmonic(z0=num("z0"), omega=omega)
-    if kind == "bump":
-        start = num("start", nonneg=True) if "start" in kv else 0.0
-        return Bump(
-            height=num("height"),
-            length=num("length", positive=True),
-            speed=num("speed", positive=True),
-            start=start,
-        )
-    if kind == "chirp":
-        f0, f1 = num("f0", positive=True), num("f1", positive=True)
-        if f0 == f1:
-            raise QcarInputError(f"road spec {spec!r}: f0 and f1 must differ")
-        return Chirp(z0=num("z0"), f0=f0, f1=f1, length_s=num("duration", positive=True))
-    # iso8608
-    seed = kv.get("seed", "0")
-    try:
-        seed_i = int(seed)
-    except ValueError:
-        raise QcarInputError(f"road spec {spec!r}: seed={seed!r} is not an integer") from None
+    def integer(self, k: str, default: str, what: str) -> int:
+        try:
+            return int(self.kv.get(k, default))
+        except ValueError:
+            raise QcarInputError(f"road spec {self.spec!r}: {what}") from None
+
+
+def _harmonic_from_spec(kv: _SpecValues) -> Harmonic:
+    if "omega" in kv:
+        omega = kv.num("omega", nonneg=True)
+    else:
+        omega = 2 * math.pi * kv.num("f", nonneg=True)
+    return Harmonic(z0=kv.num("z0"), omega=omega)
+
+
+def _bump_from_spec(kv: _SpecValues) -> Bump:
+    start = kv.num("start", nonneg=True) if "start" in kv else 0.0
+    return Bump(
+        height=kv.num("height"),
+        length=kv.num("length", positive=True),
+        speed=kv.num("speed", positive=True),
+        start=start,
+    )
+
+
+def _chirp_from_spec(kv: _SpecValues) -> Chirp:
+    f0, f1 = kv.num("f0", positive=True), kv.num("f1", positive=True)
+    if f0 == f1:
+        raise QcarInputError(f"road spec {kv.spec!r}: f0 and f1 must differ")
+    return Chirp(z0=kv.num("z0"), f0=f0, f1=f1, length_s=kv.num("duration", positive=True))
+
+
+def _iso8608_from_spec(kv: _SpecValues) -> ISO8608:
+    seed = kv.kv.get("seed", "0")
+    seed_i = kv.integer("seed", "0", f"seed={seed!r} is not an integer")
     extra = {}
     for k in ("n_min", "n_max"):
         if k in kv:
-            extra[k] = num(k, positive=True)
+            extra[k] = kv.num(k, positive=True)
     if "components" in kv:
-        try:
-            extra["components"] = int(kv["components"])
-        except ValueError:
-            raise QcarInputError(f"road spec {spec!r}: components must be an integer") from None
+        extra["components"] = kv.integer("components", "", "components must be an integer")
         if extra["components"] < 1:
-            raise QcarInputError(f"road spec {spec!r}: components must be >= 1")
-    speed = num("speed")
+            raise QcarInputError(f"road spec {kv.spec!r}: components must be >= 1")
+    speed = kv.num("speed")
     if speed <= 0:
-        raise QcarInputError(f"road spec {spec!r}: speed={kv['speed']} must be positive")
-    return ISO8608.make(kv["class"], speed, seed_i, **extra)
+        raise QcarInputError(f"road spec {kv.spec!r}: speed={kv.kv['speed']} must be positive")
+    return ISO8608.make(kv.kv["class"], speed, seed_i, **extra)
+
+
+_ROAD_BUILDERS = {
+    "harmonic": _harmonic_from_spec,
+    "bump": _bump_from_spec,
+    "chirp": _chirp_from_spec,
+    "iso8608": _iso8608_from_spec,
+}

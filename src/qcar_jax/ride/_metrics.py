@@ -1,6 +1,6 @@
 """Ride metrics on a random road: comfort, working space, road holding, lift-off risk.
 
-Six metrics (SI units, names fixed by FORMATS.md):
+Six metrics (SI units, names fixed by docs/formats.md):
 
 - ``rms_a2`` [m/s^2]: RMS sprung-mass (body) acceleration x2''.
 - ``rms_a2_wk`` [m/s^2]: the same, ISO 2631-1 Wk weighted (`_weighting`).
@@ -38,14 +38,19 @@ metrics from the samples after a transient, with batch-means standard errors.
 
 from __future__ import annotations
 
+import diffrax
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import ndtr
 
+from .._arrays import as_float_array
 from .._errors import QcarInputError
 from ..model._car import QuarterCar
-from ._spectral import ResponseStatistics, RoadSpectrum, response_statistics
+from ..model._equations import require_equilibrium
+from ..model._roads import RoadSpectrum
+from ..transient._simulate import simulate
+from ._spectral import ResponseStatistics, response_statistics
 from ._weighting import wk_filter_samples
 
 METRIC_NAMES = (
@@ -136,10 +141,10 @@ def white_noise_metrics(car: QuarterCar, intensity) -> Metrics:
 
     ``rms_a2_wk`` is NaN (no closed form); the tension fraction is the Gaussian
     tail Phi_c(|x1s| / sigma_xi1)."""
-    x1s, _, kap = car.static_equilibrium()
+    x1s, _, kap = require_equilibrium(car)  # the entry-point check
     m1, m2, k2, c2 = car.m1, car.m2, car.k2, car.c2
     M = m1 + m2
-    W = jnp.asarray(intensity, dtype=float)
+    W = as_float_array(intensity)
     var_a = W * (c2**2 * kap + k2**2 * M) / (2 * c2 * m2**2)
     var_d = W * M / (2 * c2)
     var_f = (
@@ -161,7 +166,7 @@ def white_noise_metrics(car: QuarterCar, intensity) -> Metrics:
 def comfort_optimal_damping(car: QuarterCar):
     """c2 minimising RMS body acceleration for white road velocity at fixed k2
     (linear car): c2* = k2 sqrt((m1 + m2)/kappa) [N s/m]."""
-    kap = car.static_equilibrium()[2]
+    kap = require_equilibrium(car)[2]
     return car.k2 * jnp.sqrt((car.m1 + car.m2) / kap)
 
 
@@ -235,8 +240,6 @@ def simulated_metrics(
     ``(Metrics, Metrics, Simulation)``. Raises `QcarInputError` if the tire
     escapes its potential well or the solver fails.
     """
-    from ..transient._simulate import simulate
-
     if not (t1 > t_transient >= 0):
         raise QcarInputError(f"need t1 = {t1} > t_transient = {t_transient} >= 0")
     sim = simulate(car, road, t1, dt=dt, rtol=rtol, atol=atol, max_steps=max_steps, throw=False)
@@ -246,8 +249,6 @@ def simulated_metrics(
             "validation simulation: the road is too rough for this tire (mu1)"
         )
     if not bool(sim.ok):
-        import diffrax
-
         raise QcarInputError(f"validation simulation failed: {diffrax.RESULTS[sim.result]}")
     skip = int(round(t_transient / dt))
     est, se = metrics_from_samples(

@@ -52,97 +52,19 @@ These enter the tension probability P(xi1 > -x1s) (see `_metrics`).
 
 from __future__ import annotations
 
-import math
-
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .._errors import QcarInputError
 from ..model._car import QuarterCar
-from ..model._roads import ISO8608, ISO8608_N0, iso8608_gd0
+from ..model._equations import require_equilibrium
+from ..model._linear import car_state_space, characteristic_coefficients, frequency_responses
+from ..model._roads import RoadSpectrum
 from ._weighting import wk_state_space, wk_transfer
 
 METHODS = ("band", "white")
-
-
-def _f(x):
-    return jnp.asarray(x, dtype=float)
-
-
-class RoadSpectrum(eqx.Module):
-    """ISO 8608-type road spectrum: Gd(n) = gd0 (n/n0)^-2 [m^3] for n in
-    [n_min, n_max] cycles/m (n0 = 0.1), driven over at ``speed`` [m/s].
-
-    ``method="white"`` evaluations ignore the band (unbounded white road
-    velocity of two-sided intensity `white_velocity_intensity`).
-    """
-
-    gd0: jnp.ndarray = eqx.field(converter=_f)
-    speed: jnp.ndarray = eqx.field(converter=_f)
-    n_min: jnp.ndarray = eqx.field(converter=_f, default=0.011)
-    n_max: jnp.ndarray = eqx.field(converter=_f, default=2.83)
-
-    @classmethod
-    def iso8608(
-        cls, road_class: str, speed: float, *, n_min: float = 0.011, n_max: float = 2.83
-    ) -> RoadSpectrum:
-        """Class ``A``..``H`` at ``speed`` [m/s] on the band [n_min, n_max] cycles/m."""
-        gd0 = iso8608_gd0(road_class)
-        _check_speed_band(speed, n_min, n_max)
-        return cls(gd0=gd0, speed=speed, n_min=n_min, n_max=n_max)
-
-    @classmethod
-    def from_road(cls, road: ISO8608) -> RoadSpectrum:
-        """The spectrum a sum-of-sinusoids `ISO8608` realisation samples (same
-        class, speed and band edges)."""
-        n = np.asarray(road.n, dtype=float)
-        if n.ndim != 1 or len(n) < 2 or not np.all(np.diff(n) > 0):
-            raise QcarInputError("ISO8608 road: need at least two increasing line frequencies")
-        r = n[1:] / n[:-1]
-        d = np.diff(n)
-        if np.allclose(r, r[0], rtol=1e-9, atol=0):  # log-spaced sub-bands, geometric centres
-            lo, hi = n[0] / np.sqrt(r[0]), n[-1] * np.sqrt(r[0])
-        elif np.allclose(d, d[0], rtol=1e-9, atol=0):  # evenly spaced, midpoints
-            lo, hi = n[0] - d[0] / 2, n[-1] + d[0] / 2
-        else:
-            raise QcarInputError(
-                "ISO8608 road: line frequencies are neither log- nor evenly spaced"
-            )
-        return cls(gd0=road.gd0, speed=road.speed, n_min=lo, n_max=hi)
-
-    def white_velocity_intensity(self):
-        """W = 2 pi^2 Gd(n0) n0^2 v [m^2/s]: two-sided PSD of the road velocity."""
-        return 2 * jnp.pi**2 * self.gd0 * ISO8608_N0**2 * self.speed
-
-    def band_hz(self):
-        """Temporal band (n_min v, n_max v) [Hz]."""
-        return self.n_min * self.speed, self.n_max * self.speed
-
-    def psd_displacement(self, f):
-        """One-sided displacement PSD Gz(f) = Gd(f/v)/v [m^2/Hz] inside the band, 0 outside."""
-        f = jnp.asarray(f, dtype=float)
-        fa, fb = self.band_hz()
-        inside = (f >= fa) & (f <= fb)
-        fs = jnp.where(inside, f, 1.0)
-        return jnp.where(
-            inside, self.gd0 * (fs / (ISO8608_N0 * self.speed)) ** -2 / self.speed, 0.0
-        )
-
-    def psd_velocity(self, f):
-        """One-sided road-velocity PSD (2 pi f)^2 Gz(f) [m^2/s^2/Hz]: 2 W inside the band."""
-        f = jnp.asarray(f, dtype=float)
-        fa, fb = self.band_hz()
-        return jnp.where((f >= fa) & (f <= fb), 2 * self.white_velocity_intensity(), 0.0)
-
-
-def _check_speed_band(speed, n_min, n_max):
-    if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
-        raise QcarInputError(f"road speed = {speed!r} must be positive and finite")
-    if not (0 < n_min < n_max and math.isfinite(n_max)):
-        raise QcarInputError(
-            f"road band must satisfy 0 < n_min < n_max (cycles/m), got n_min={n_min}, n_max={n_max}"
-        )
 
 
 class ResponseStatistics(eqx.Module):
@@ -171,52 +93,6 @@ class ResponseStatistics(eqx.Module):
 # ---------------------------------------------------------------------------
 # state space and frequency responses
 # ---------------------------------------------------------------------------
-
-
-def car_state_space(car: QuarterCar, kappa=None):
-    """(A, B, B_force, C) of the linearised car, state (xi1, d, vb1, v2).
-
-    B: road velocity input; B_force: a force [N] on the wheel; C rows: a2 [m/s^2],
-    d [m], xi1 [m].
-    """
-    if kappa is None:
-        kappa = car.static_equilibrium()[2]
-    m1, m2, k2, c2 = car.m1, car.m2, car.k2, car.c2
-    z = jnp.zeros_like(m1)
-    o = jnp.ones_like(m1)
-    A = jnp.array(
-        [
-            [z, z, o, z],
-            [z, z, -o, o],
-            [-kappa / m1, k2 / m1, -c2 / m1, c2 / m1],
-            [z, -k2 / m2, c2 / m2, -c2 / m2],
-        ]
-    )
-    B = jnp.array([-1.0, 0.0, 0.0, 0.0])
-    Bf = jnp.stack([z, z, 1.0 / m1, z])
-    C = jnp.array([[z, -k2 / m2, c2 / m2, -c2 / m2], [z, o, z, z], [o, z, z, z]])
-    return A, B, Bf, C
-
-
-def frequency_responses(car: QuarterCar, s, kappa=None):
-    """Closed-form responses per unit road velocity at Laplace variable ``s``.
-
-    Returns (H_a2, H_d, H_xi1, G): body acceleration, working space d = x2 -
-    xb1 - (x2s - x1s), tire elongation per unit z' [s^-1... as SI], and G the
-    tire elongation per unit wheel force [m/N].
-    """
-    if kappa is None:
-        kappa = car.static_equilibrium()[2]
-    m1, m2, k2, c2 = car.m1, car.m2, car.k2, car.c2
-    M = m1 + m2
-    ks = k2 + c2 * s
-    det = m1 * m2 * s**4 + M * c2 * s**3 + (M * k2 + kappa * m2) * s**2 + kappa * c2 * s
-    det = det + kappa * k2
-    h_a2 = kappa * ks * s / det
-    h_d = -kappa * m2 * s / det
-    h_x1 = -s * (m1 * m2 * s**2 + M * ks) / det
-    g = (m2 * s**2 + ks) / det
-    return h_a2, h_d, h_x1, g
 
 
 def lyapunov(A, Q):
@@ -259,12 +135,6 @@ def log_nodes(fa, fb, nodes: int):
 # ---------------------------------------------------------------------------
 
 
-def _det_coeffs(car, kappa):
-    m1, m2, k2, c2 = car.m1, car.m2, car.k2, car.c2
-    M = m1 + m2
-    return jnp.stack([m1 * m2, M * c2, M * k2 + kappa * m2, kappa * c2, kappa * k2])
-
-
 def car_poles(car: QuarterCar, kappa=None):
     """The four poles p_k of the linearised car (roots of det(s)), differentiable.
 
@@ -272,13 +142,11 @@ def car_poles(car: QuarterCar, kappa=None):
     on det(p) = 0 with the live coefficients, so that derivatives are exact
     (implicit function theorem) without differentiating an eigensolver.
     """
-    import jax
-
     if kappa is None:
         kappa = car.static_equilibrium()[2]
     A = car_state_space(car, kappa)[0]
     p = jnp.linalg.eigvals(jax.lax.stop_gradient(A)).astype(complex)
-    a = _det_coeffs(car, kappa).astype(complex)
+    a = characteristic_coefficients(car, kappa).astype(complex)
     da = a[:-1] * jnp.array([4.0, 3.0, 2.0, 1.0])
     for _ in range(2):
         p = p - jnp.polyval(a, p) / jnp.polyval(da, p)
@@ -329,6 +197,74 @@ def _inner_ridge_integral(car, kappa, w1, wa, wb):
 # ---------------------------------------------------------------------------
 
 
+def _white_variances(state_space, W, *, wk: bool):
+    """Linear variances (a2, a2 Wk, d, xi1) for unbounded white road velocity of
+    two-sided intensity ``W`` [m^2/s], by Lyapunov solves, plus the state covariance
+    P of (xi1, d, vb1, v2) (the Wk filter appended as 8 more states when ``wk``).
+    ``state_space``: (A, B, B_force, C) from `car_state_space`."""
+    A, B, _, C = state_space
+    if wk:
+        Af, Bw, Cf, _ = wk_state_space()
+        nf = Af.shape[0]
+        Aa = jnp.block([[A, jnp.zeros((4, nf))], [Bw @ C[:1], Af]])
+        Ba = jnp.concatenate([B, jnp.zeros(nf)])
+        Pa = lyapunov(Aa, W * jnp.outer(Ba, Ba))
+        P = Pa[:4, :4]
+        var_wk = (Cf @ Pa[4:, 4:] @ Cf.T)[0, 0]
+    else:
+        P = lyapunov(A, W * jnp.outer(B, B))
+        var_wk = jnp.full_like(P[0, 0], jnp.nan)
+    var = jnp.einsum("ij,jk,ik->i", C, P, C)
+    return (var[0], var_wk, var[1], var[2]), P
+
+
+def _white_skew_integral(state_space, P):
+    """int_0^inf g(s) R(s)^2 ds for white road velocity [m^3/N]: g the wheel-force ->
+    xi1 impulse response, R the autocovariance of xi1 (state covariance ``P``), exactly,
+    by one 64-dimensional Kronecker-sum solve. ``state_space`` as in `_white_variances`."""
+    A, _, Bf, C = state_space
+    c = C[2]
+    eye = jnp.eye(4, dtype=A.dtype)
+    L3 = (
+        jnp.kron(jnp.kron(A, eye), eye)
+        + jnp.kron(jnp.kron(eye, A), eye)
+        + jnp.kron(jnp.kron(eye, eye), A)
+    )
+    pc = P @ c
+    rhs = jnp.kron(jnp.kron(Bf, pc), pc)
+    ccc = jnp.kron(jnp.kron(c, c), c)
+    return -ccc @ jnp.linalg.solve(L3, rhs)
+
+
+def _band_variances(car: QuarterCar, kappa, W, fa, fb, *, wk: bool, nodes: int):
+    """Linear variances (a2, a2 Wk, d, xi1) on the band [fa, fb] Hz of white road
+    velocity (one-sided PSD 2 W), by ``nodes``-point Gauss-Legendre quadrature in ln f."""
+    f, w = log_nodes(fa, fb, nodes)
+    s = 2j * jnp.pi * f
+    h_a2, h_d, h_x1, _ = frequency_responses(car, s, kappa)
+    q = 2 * W * w
+    var_a2 = jnp.sum(q * jnp.abs(h_a2) ** 2)
+    var_d = jnp.sum(q * jnp.abs(h_d) ** 2)
+    var_x1 = jnp.sum(q * jnp.abs(h_x1) ** 2)
+    var_wk = (
+        jnp.sum(q * jnp.abs(wk_transfer(s) * h_a2) ** 2) if wk else jnp.full_like(kappa, jnp.nan)
+    )
+    return var_a2, var_wk, var_d, var_x1
+
+
+def _band_skew_integral(car: QuarterCar, kappa, W, fa, fb, *, skew_nodes: int):
+    """int_0^inf g(s) R(s)^2 ds on the band [fa, fb] Hz [m^3/N]: the double integral
+    1/2 int int S(f1) S(f2) [Re G(i2pi(f1+f2)) + Re G(i2pi(f1-f2))] df1 df2, outer by
+    ``skew_nodes``-point quadrature in ln f, inner exact (`_inner_ridge_integral`)."""
+    f1, w1 = log_nodes(fa, fb, skew_nodes)
+    s1 = 2j * jnp.pi * f1
+    hx1 = frequency_responses(car, s1, kappa)[2]
+    S1 = 2 * W * jnp.abs(hx1) ** 2  # one-sided PSD of xi1 [m^2/Hz]
+    inner = _inner_ridge_integral(car, kappa, 2 * jnp.pi * f1, 2 * jnp.pi * fa, 2 * jnp.pi * fb)
+    # int g R^2 = 1/2 int int S(f1) S(f2) [Re G(+) + Re G(-)] df1 df2, df2 = dw/2pi
+    return 0.5 * jnp.sum(w1 * S1 * inner) * 2 * W / (2 * jnp.pi)
+
+
 def response_statistics(
     car: QuarterCar,
     spectrum: RoadSpectrum,
@@ -353,56 +289,18 @@ def response_statistics(
     """
     if method not in METHODS:
         raise QcarInputError(f"unknown frequency-domain method {method!r}; use band or white")
-    x1s, _, kappa = car.static_equilibrium()
+    x1s, _, kappa = require_equilibrium(car)  # the entry-point check
     W = spectrum.white_velocity_intensity()
-    nan = jnp.full_like(kappa, jnp.nan)
     if method == "white":
-        A, B, Bf, C = car_state_space(car, kappa)
-        if wk:
-            Af, Bw, Cf, _ = wk_state_space()
-            nf = Af.shape[0]
-            Aa = jnp.block([[A, jnp.zeros((4, nf))], [Bw @ C[:1], Af]])
-            Ba = jnp.concatenate([B, jnp.zeros(nf)])
-            Pa = lyapunov(Aa, W * jnp.outer(Ba, Ba))
-            P = Pa[:4, :4]
-            var_wk = (Cf @ Pa[4:, 4:] @ Cf.T)[0, 0]
-        else:
-            P = lyapunov(A, W * jnp.outer(B, B))
-            var_wk = nan
-        var = jnp.einsum("ij,jk,ik->i", C, P, C)
-        var_a2, var_d, var_x1 = var[0], var[1], var[2]
+        ss = car_state_space(car, kappa)
+        (var_a2, var_wk, var_d, var_x1), P = _white_variances(ss, W, wk=wk)
         if nonlinear:
-            c = C[2]
-            eye = jnp.eye(4, dtype=A.dtype)
-            L3 = (
-                jnp.kron(jnp.kron(A, eye), eye)
-                + jnp.kron(jnp.kron(eye, A), eye)
-                + jnp.kron(jnp.kron(eye, eye), A)
-            )
-            pc = P @ c
-            rhs = jnp.kron(jnp.kron(Bf, pc), pc)
-            ccc = jnp.kron(jnp.kron(c, c), c)
-            int_gR2 = -ccc @ jnp.linalg.solve(L3, rhs)
+            int_gR2 = _white_skew_integral(ss, P)
     else:
         fa, fb = spectrum.band_hz()
-        f, w = log_nodes(fa, fb, nodes)
-        s = 2j * jnp.pi * f
-        h_a2, h_d, h_x1, _ = frequency_responses(car, s, kappa)
-        q = 2 * W * w
-        var_a2 = jnp.sum(q * jnp.abs(h_a2) ** 2)
-        var_d = jnp.sum(q * jnp.abs(h_d) ** 2)
-        var_x1 = jnp.sum(q * jnp.abs(h_x1) ** 2)
-        var_wk = jnp.sum(q * jnp.abs(wk_transfer(s) * h_a2) ** 2) if wk else nan
+        var_a2, var_wk, var_d, var_x1 = _band_variances(car, kappa, W, fa, fb, wk=wk, nodes=nodes)
         if nonlinear:
-            f1, w1 = log_nodes(fa, fb, skew_nodes)
-            s1 = 2j * jnp.pi * f1
-            hx1 = frequency_responses(car, s1, kappa)[2]
-            S1 = 2 * W * jnp.abs(hx1) ** 2  # one-sided PSD of xi1 [m^2/Hz]
-            inner = _inner_ridge_integral(
-                car, kappa, 2 * jnp.pi * f1, 2 * jnp.pi * fa, 2 * jnp.pi * fb
-            )
-            # int g R^2 = 1/2 int int S(f1) S(f2) [Re G(+) + Re G(-)] df1 df2, df2 = dw/2pi
-            int_gR2 = 0.5 * jnp.sum(w1 * S1 * inner) * 2 * W / (2 * jnp.pi)
+            int_gR2 = _band_skew_integral(car, kappa, W, fa, fb, skew_nodes=skew_nodes)
     if nonlinear:
         mean_x1 = -car.mu1 * var_x1 / kappa
         cum3 = -6.0 * car.mu1 * int_gR2

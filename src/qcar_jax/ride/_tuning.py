@@ -16,7 +16,8 @@ Metrics are the frequency-domain ones (`road_metrics`), differentiable.
 
 Method. Unknowns u: u = ln(p/p0) for k1, k2, c2 (positivity by
 reparametrisation), u = (mu1 - mu1_0)/mu_s for mu1 (mu_s = k1^2/(4 W), the
-equilibrium limit). Constraints in the scaled form g(u) <= 0: ln(value/limit)
+equilibrium limit): the `ParameterTransform` of `qcar_jax.model._unknowns`, shared
+with the fits, at the initial design. Constraints in the scaled form g(u) <= 0: ln(value/limit)
 for the metrics, (u - u_hi)/span and (u_lo - u)/span for the bounds.
 
 1. Augmented Lagrangian (Powell-Hestenes-Rockafellar) for the metric
@@ -51,11 +52,12 @@ import optax
 
 from .._errors import QcarInputError
 from ..model._car import PARAM_NAMES, QuarterCar, validate
+from ..model._roads import RoadSpectrum
+from ..model._unknowns import LOG_PARAMS, TRANSFORMABLE, ParameterTransform
 from ._metrics import Metrics, road_metrics
-from ._spectral import METHODS, RoadSpectrum
+from ._spectral import METHODS
 
-TUNABLE = ("k1", "k2", "c2", "mu1")
-_LOG = ("k1", "k2", "c2")
+TUNABLE = TRANSFORMABLE  # k1, k2, c2 on log scale, mu1 shifted (model/_unknowns)
 CONSTRAINT_NAMES = ("rms_travel", "tension_fraction")
 DEFAULT_BOUND_FACTOR = 5.0
 
@@ -122,7 +124,12 @@ class TuningResult(eqx.Module):
 
 
 class _Problem(eqx.Module):
-    """Everything that defines the optimisation except the weight (a PyTree)."""
+    """Everything that defines the optimisation except the weight (a PyTree).
+
+    ``transform``: unknowns u <-> tuned values (u = 0 at the start ``car0``);
+    ``lo``, ``hi``: the bounds [SI], ``u_lo``, ``u_hi`` the same in unknowns (a box);
+    ``limits``: of the metric constraints; ``scales``: the normalisation (C0, R0).
+    """
 
     names: tuple = eqx.field(static=True)
     constraint_names: tuple = eqx.field(static=True)
@@ -133,8 +140,9 @@ class _Problem(eqx.Module):
     skew_nodes: int = eqx.field(static=True)
     car0: QuarterCar
     spectrum: RoadSpectrum
-    p0: jnp.ndarray
-    mu_scale: jnp.ndarray
+    transform: ParameterTransform
+    lo: jnp.ndarray
+    hi: jnp.ndarray
     u_lo: jnp.ndarray
     u_hi: jnp.ndarray
     limits: jnp.ndarray
@@ -145,18 +153,12 @@ class _Problem(eqx.Module):
         return self.nonlinear and "tension_fraction" in self.constraint_names
 
     def params_of(self, u):
-        out = []
-        for i, n in enumerate(self.names):
-            if n in _LOG:
-                out.append(self.p0[i] * jnp.exp(u[i]))
-            else:
-                out.append(self.p0[i] + self.mu_scale * u[i])
-        return jnp.stack(out)
+        """The tuned values [SI] (in ``names`` order) at unknowns ``u``."""
+        return jnp.stack([self.transform.value(j, u[j]) for j in range(len(self.names))])
 
     def car_of(self, u, theta=None):
-        base = self.car0 if theta is None else theta
-        p = self.params_of(u)
-        return base.replace(**{n: p[i] for i, n in enumerate(self.names)})
+        """The car at unknowns ``u``: ``theta`` (default the start) with the tuned values."""
+        return self.transform.car(self.car0 if theta is None else theta, u)
 
     def metrics_of(self, u, theta=None, *, full=False):
         car = self.car_of(u, theta)
@@ -208,18 +210,23 @@ def _kkt(problem, z, w, active, theta=None):
     return jnp.concatenate([gl, jnp.where(active, g, lam)])
 
 
-@eqx.filter_jit
-def _solve(problem: _Problem, w, optimizer, inner: int, outer: int, rho, newton: int):
-    n = len(problem.names)
-    u0 = jnp.zeros(n)
-    _, g0 = problem.parts(u0, w)
-    m = g0.shape[0]
+def _augmented_lagrangian(problem: _Problem, w, rho):
+    """L(u, lambda) = J + sum(max(0, lambda + rho g)^2 - lambda^2) / (2 rho), the PHR
+    augmented Lagrangian of the scaled constraints g at comfort weight ``w``."""
 
     def aug(u, lam):
         J, g = problem.parts(u, w)
         return J + jnp.sum(jnp.maximum(0.0, lam + rho * g) ** 2 - lam**2) / (2 * rho)
 
-    grad_aug = jax.grad(aug)
+    return aug
+
+
+def _run_augmented_lagrangian(problem: _Problem, w, grad_aug, optimizer, inner, outer, rho):
+    """(u, lambda) after ``outer`` multiplier updates lambda <- max(0, lambda + rho g),
+    each after ``inner`` projected ``optimizer`` steps on the augmented Lagrangian
+    (gradient ``grad_aug``), from u = 0 (the start) and lambda = 0."""
+    u0 = jnp.zeros(len(problem.names))
+    m = problem.parts(u0, w)[1].shape[0]
 
     def inner_step(carry, _):
         u, state, lam = carry
@@ -240,42 +247,55 @@ def _solve(problem: _Problem, w, optimizer, inner: int, outer: int, rho, newton:
     (u_al, _, lam_al), _ = jax.lax.scan(
         outer_step, (u0, optimizer.init(u0), jnp.zeros(m)), None, length=outer
     )
+    return u_al, lam_al
+
+
+def _initial_active_set(problem: _Problem, w, grad_aug, u_al, lam_al, rho, tol):
+    """(active, lambda0) at the AL point: metric constraints the AL's own active set;
+    bounds where u sits on them (within ``tol``) with the projected gradient pushing
+    outward, their multiplier estimate from that gradient."""
     _, g_al = problem.parts(u_al, w)
     nc = len(problem.constraint_names)
-    # metric constraints: the AL's own active set; bounds: at the bound with the
-    # projected gradient pushing outward (multiplier estimate from that gradient)
     ga = grad_aug(u_al, lam_al)
     span = problem.u_hi - problem.u_lo
-    tol = 1e-9 * span
     at_hi = (u_al >= problem.u_hi - tol) & (ga < 0)
     at_lo = (u_al <= problem.u_lo + tol) & (ga > 0)
     active = jnp.concatenate([lam_al[:nc] + rho * g_al[:nc] > 0, at_hi, at_lo])
     lam0 = jnp.concatenate([lam_al[:nc], jnp.abs(ga) * span, jnp.abs(ga) * span])
+    return active, lam0
 
-    z0 = jnp.concatenate([u_al, jnp.where(active, lam0, 0.0)])
 
-    def polish(z, act):
-        F = lambda z: _kkt(problem, z, w, act)
+def _newton_polish(problem: _Problem, w, z, act, newton: int):
+    """``newton`` damped, box-projected Newton steps on the KKT system F(u, lambda) = 0
+    with active set ``act``, from z = (u, lambda)."""
+    n = len(problem.names)
+    F = lambda z: _kkt(problem, z, w, act)
 
-        def newton_step(z, _):
-            Fz = F(z)
-            Jz = jax.jacfwd(F)(z)
-            dz = jnp.linalg.solve(Jz, -Fz)
-            dz = jnp.where(jnp.all(jnp.isfinite(dz)), dz, 0.0)
-            # damp wild steps (the AL point is close to the KKT point)
-            scale = jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.max(jnp.abs(dz[:n])), 1e-300))
-            z = z + scale * dz
-            # projected Newton: the bounds are a box in u
-            return jnp.concatenate([jnp.clip(z[:n], problem.u_lo, problem.u_hi), z[n:]]), None
+    def newton_step(z, _):
+        Fz = F(z)
+        Jz = jax.jacfwd(F)(z)
+        dz = jnp.linalg.solve(Jz, -Fz)
+        dz = jnp.where(jnp.all(jnp.isfinite(dz)), dz, 0.0)
+        # damp wild steps (the AL point is close to the KKT point)
+        scale = jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.max(jnp.abs(dz[:n])), 1e-300))
+        z = z + scale * dz
+        # projected Newton: the bounds are a box in u
+        return jnp.concatenate([jnp.clip(z[:n], problem.u_lo, problem.u_hi), z[n:]]), None
 
-        z, _ = jax.lax.scan(newton_step, z, None, length=newton)
-        return z
+    z, _ = jax.lax.scan(newton_step, z, None, length=newton)
+    return z
+
+
+def _active_set_newton(problem: _Problem, w, z0, active, newton: int, tol):
+    """Three primal-dual active-set rounds: Newton on the current set, then activate
+    violated constraints and release those with negative multipliers. Returns the last
+    polished z = (u, lambda) and the active set it was polished on."""
+    n = len(problem.names)
+    nc = len(problem.constraint_names)
 
     def active_set_round(carry, _):
-        # primal-dual active set: Newton on the current set, then activate violated
-        # constraints and release those with negative multipliers
         z, act, _, _ = carry
-        zn = polish(z, act)
+        zn = _newton_polish(problem, w, z, act, newton)
         zn = jnp.where(jnp.all(jnp.isfinite(zn)), zn, z0)
         _, g = problem.parts(zn[:n], w)
         lam = zn[n:]
@@ -286,8 +306,15 @@ def _solve(problem: _Problem, w, optimizer, inner: int, outer: int, rho, newton:
         return (jnp.concatenate([zn[:n], jnp.where(new, lam, 0.0)]), new, zn, act), None
 
     (_, _, z, active), _ = jax.lax.scan(active_set_round, (z0, active, z0, active), None, length=3)
-    F = lambda z: _kkt(problem, z, w, active)
-    res = jnp.max(jnp.abs(F(z)))
+    return z, active
+
+
+def _polish_accepted(problem: _Problem, w, z, active, u_al):
+    """(ok, residual): the polished z is finite, feasible, has a KKT residual max |F|
+    below 1e-7, nonnegative active multipliers and an objective no worse than the AL
+    point's (up to 1e-3 relative: the AL point may be slightly infeasible)."""
+    n = len(problem.names)
+    res = jnp.max(jnp.abs(_kkt(problem, z, w, active)))
     u_n, lam_n = z[:n], z[n:]
     J_n, g_n = problem.parts(u_n, w)
     J_al, _ = problem.parts(u_al, w)
@@ -296,19 +323,22 @@ def _solve(problem: _Problem, w, optimizer, inner: int, outer: int, rho, newton:
         & (res < 1e-7)
         & jnp.all(g_n <= 1e-9)
         & jnp.all(jnp.where(active, lam_n, 0.0) >= -1e-12)
-        & (J_n <= J_al + 1e-3 * jnp.abs(J_al) + 1e-12)  # AL point may be slightly infeasible
+        & (J_n <= J_al + 1e-3 * jnp.abs(J_al) + 1e-12)
     )
-    u = jnp.where(ok, u_n, u_al)
-    lam = jnp.where(ok, jnp.where(active, lam_n, 0.0), jnp.where(active, lam0, 0.0))
+    return ok, res
+
+
+def _tuning_result(problem: _Problem, w, u, lam, active, res, ok) -> TuningResult:
+    """The `TuningResult` at unknowns ``u`` (full nonlinear, Wk metrics of the car there)."""
+    nc = len(problem.constraint_names)
     J, _ = problem.parts(u, w)
-    car = problem.car_of(u)
     met = problem.metrics_of(u, full=True)
     cv = jnp.stack([met[c] for c in problem.constraint_names]) if nc else jnp.zeros(0)
     return TuningResult(
         names=problem.names,
         constraint_names=problem.constraint_names,
         values=problem.params_of(u),
-        car=car,
+        car=problem.car_of(u),
         metrics=met,
         objective=J,
         constraint_values=cv,
@@ -321,6 +351,23 @@ def _solve(problem: _Problem, w, optimizer, inner: int, outer: int, rho, newton:
         weight=jnp.asarray(w, dtype=float),
         u=u,
     )
+
+
+@eqx.filter_jit
+def _solve(problem: _Problem, w, optimizer, inner: int, outer: int, rho, newton: int):
+    """The whole solve at comfort weight ``w``: augmented Lagrangian, then the KKT
+    polish on the active set it found, kept only if accepted (`_polish_accepted`)."""
+    n = len(problem.names)
+    grad_aug = jax.grad(_augmented_lagrangian(problem, w, rho))
+    u_al, lam_al = _run_augmented_lagrangian(problem, w, grad_aug, optimizer, inner, outer, rho)
+    tol = 1e-9 * (problem.u_hi - problem.u_lo)
+    active, lam0 = _initial_active_set(problem, w, grad_aug, u_al, lam_al, rho, tol)
+    z0 = jnp.concatenate([u_al, jnp.where(active, lam0, 0.0)])
+    z, active = _active_set_newton(problem, w, z0, active, newton, tol)
+    ok, res = _polish_accepted(problem, w, z, active, u_al)
+    u = jnp.where(ok, z[:n], u_al)
+    lam = jnp.where(ok, jnp.where(active, z[n:], 0.0), jnp.where(active, lam0, 0.0))
+    return _tuning_result(problem, w, u, lam, active, res, ok)
 
 
 _DEFAULT_OPTIMIZER = None
@@ -338,6 +385,66 @@ def default_optimizer() -> optax.GradientTransformation:
 @eqx.filter_jit
 def _metrics_jit(car, spectrum, method, wk, nodes):
     return road_metrics(car, spectrum, method=method, nonlinear=False, wk=wk, nodes=nodes)
+
+
+def _tuned_names(tune: Sequence[str]) -> tuple[str, ...]:
+    """The tuned parameter names, checked (`QcarInputError`): non-empty, each in
+    `TUNABLE`, none repeated."""
+    names = tuple(tune)
+    if not names:
+        raise QcarInputError("nothing to tune: give at least one of " + ", ".join(TUNABLE))
+    bad = [n for n in names if n not in TUNABLE]
+    if bad:
+        raise QcarInputError(
+            f"cannot tune {', '.join(map(repr, bad))}; tunable parameters: {', '.join(TUNABLE)}"
+        )
+    if len(set(names)) != len(names):
+        raise QcarInputError(f"tuned parameters repeated in {','.join(names)}")
+    return names
+
+
+def _parameter_bounds(name: str, start: float, given, mu_scale: float) -> tuple[float, float]:
+    """Checked bounds (lo, hi) [SI] of tuned parameter ``name`` starting at ``start``:
+    ``given`` or the default ([p/5, 5 p] for k1, k2, c2; [-mu_s, 0.9 mu_s] for mu1 with
+    ``mu_scale`` mu_s = k1^2/(4 W)); `QcarInputError` unless finite, lo < hi, lo > 0
+    for the log-parameters, hi < mu_s for mu1, and the start inside."""
+    log = name in LOG_PARAMS
+    if given is None:
+        f = DEFAULT_BOUND_FACTOR
+        given = (start / f, start * f) if log else (-mu_scale, 0.9 * mu_scale)
+    lo, hi = float(given[0]), float(given[1])
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise QcarInputError(f"bounds for {name}: need finite lo < hi, got [{lo:g}, {hi:g}]")
+    if log and lo <= 0:
+        raise QcarInputError(f"bounds for {name}: lower bound {lo:g} must be positive")
+    if name == "mu1" and hi >= mu_scale:
+        raise QcarInputError(
+            f"bounds for mu1: upper bound {hi:g} must be below k1^2/(4 (m1+m2) g) = "
+            f"{mu_scale:.6g} (no static equilibrium beyond)"
+        )
+    if not (lo <= start <= hi):
+        raise QcarInputError(
+            f"the start {name} = {start:g} is outside its bounds [{lo:g}, {hi:g}]; move the "
+            f"start (--{name}) or the bounds"
+        )
+    return lo, hi
+
+
+def _metric_constraints(max_travel, max_tension) -> tuple[tuple[str, ...], list[float]]:
+    """(names, limits) of the metric constraints given (None: no constraint), checked:
+    positive and finite limits, the tension fraction's below 1."""
+    cnames, limits = [], []
+    for cname, lim in (("rms_travel", max_travel), ("tension_fraction", max_tension)):
+        if lim is None:
+            continue
+        lim = float(lim)
+        if not (math.isfinite(lim) and lim > 0):
+            raise QcarInputError(f"limit on {cname} = {lim!r} must be positive and finite")
+        if cname == "tension_fraction" and lim >= 1:
+            raise QcarInputError(f"limit on tension_fraction = {lim!r} must be below 1")
+        cnames.append(cname)
+        limits.append(lim)
+    return tuple(cnames), limits
 
 
 def make_problem(
@@ -361,71 +468,26 @@ def make_problem(
         raise QcarInputError(f"unknown weighting {weighting!r}; use wk or none")
     if method not in METHODS:
         raise QcarInputError(f"unknown method {method!r}; use {' or '.join(METHODS)}")
-    names = tuple(tune)
-    if not names:
-        raise QcarInputError("nothing to tune: give at least one of " + ", ".join(TUNABLE))
-    bad = [n for n in names if n not in TUNABLE]
-    if bad:
-        raise QcarInputError(
-            f"cannot tune {', '.join(map(repr, bad))}; tunable parameters: {', '.join(TUNABLE)}"
-        )
-    if len(set(names)) != len(names):
-        raise QcarInputError(f"tuned parameters repeated in {','.join(names)}")
-    d = car.to_dict()
-    mu_scale = d["k1"] ** 2 / (4 * (d["m1"] + d["m2"]) * d["g"])
+    names = _tuned_names(tune)
     bounds = dict(bounds or {})
     unknown = sorted(set(bounds) - set(names))
     if unknown:
         raise QcarInputError(
             f"bounds given for {', '.join(unknown)}, which is not tuned (--tune {','.join(names)})"
         )
-    p0, lo_u, hi_u = [], [], []
-    for n in names:
-        x = d[n]
-        if n in _LOG:
-            lo, hi = bounds.get(n, (x / DEFAULT_BOUND_FACTOR, x * DEFAULT_BOUND_FACTOR))
-        else:
-            lo, hi = bounds.get(n, (-mu_scale, 0.9 * mu_scale))
-        lo, hi = float(lo), float(hi)
-        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-            raise QcarInputError(f"bounds for {n}: need finite lo < hi, got [{lo:g}, {hi:g}]")
-        if n in _LOG and lo <= 0:
-            raise QcarInputError(f"bounds for {n}: lower bound {lo:g} must be positive")
-        if n == "mu1" and hi >= mu_scale:
-            raise QcarInputError(
-                f"bounds for mu1: upper bound {hi:g} must be below k1^2/(4 (m1+m2) g) = "
-                f"{mu_scale:.6g} (no static equilibrium beyond)"
-            )
-        if not (lo <= x <= hi):
-            raise QcarInputError(
-                f"the start {n} = {x:g} is outside its bounds [{lo:g}, {hi:g}]; move the "
-                f"start (--{n}) or the bounds"
-            )
-        p0.append(x)
-        if n in _LOG:
-            lo_u.append(math.log(lo / x))
-            hi_u.append(math.log(hi / x))
-        else:
-            lo_u.append((lo - x) / mu_scale)
-            hi_u.append((hi - x) / mu_scale)
-    cnames, limits = [], []
-    for cname, lim in (("rms_travel", max_travel), ("tension_fraction", max_tension)):
-        if lim is None:
-            continue
-        lim = float(lim)
-        if not (math.isfinite(lim) and lim > 0):
-            raise QcarInputError(f"limit on {cname} = {lim!r} must be positive and finite")
-        if cname == "tension_fraction" and lim >= 1:
-            raise QcarInputError(f"limit on tension_fraction = {lim!r} must be below 1")
-        cnames.append(cname)
-        limits.append(lim)
+    transform = ParameterTransform.at(car, names)
+    mu_scale = float(transform.mu_scale)
+    start = car.to_dict()
+    box = [_parameter_bounds(n, start[n], bounds.get(n), mu_scale) for n in names]
+    lo, hi = [pair[0] for pair in box], [pair[1] for pair in box]
+    cnames, limits = _metric_constraints(max_travel, max_tension)
     comfort = "rms_a2_wk" if weighting == "wk" else "rms_a2"
     if scales is None:
         m0 = _metrics_jit(car, spectrum, method, comfort == "rms_a2_wk", nodes)
         scales = (float(m0[comfort]), float(m0.rms_tire_load))
     return _Problem(
         names=names,
-        constraint_names=tuple(cnames),
+        constraint_names=cnames,
         comfort=comfort,
         method=method,
         nonlinear=bool(nonlinear),
@@ -433,10 +495,11 @@ def make_problem(
         skew_nodes=int(skew_nodes),
         car0=car,
         spectrum=spectrum,
-        p0=jnp.asarray(p0, dtype=float),
-        mu_scale=jnp.asarray(mu_scale, dtype=float),
-        u_lo=jnp.asarray(lo_u, dtype=float),
-        u_hi=jnp.asarray(hi_u, dtype=float),
+        transform=transform,
+        lo=jnp.asarray(lo, dtype=float),
+        hi=jnp.asarray(hi, dtype=float),
+        u_lo=transform.to_unknowns(lo),
+        u_hi=transform.to_unknowns(hi),
         limits=jnp.asarray(limits, dtype=float),
         scales=jnp.asarray(scales, dtype=float),
     )
@@ -518,7 +581,7 @@ def raise_if_infeasible(res: TuningResult, problem: _Problem) -> None:
         vals = np.asarray(res.constraint_values)
         lims = np.asarray(res.constraint_limits)
         bd = ", ".join(
-            f"{n} in [{_bound(problem, i, 'lo'):.4g}, {_bound(problem, i, 'hi'):.4g}]"
+            f"{n} in [{bound_value(problem, i, 'lo'):.4g}, {bound_value(problem, i, 'hi'):.4g}]"
             for i, n in enumerate(problem.names)
         )
         what = "; ".join(
@@ -532,11 +595,10 @@ def raise_if_infeasible(res: TuningResult, problem: _Problem) -> None:
         )
 
 
-def _bound(problem, i, which):
-    u = float((problem.u_lo if which == "lo" else problem.u_hi)[i])
-    n = problem.names[i]
-    p0 = float(problem.p0[i])
-    return p0 * math.exp(u) if n in _LOG else p0 + float(problem.mu_scale) * u
+def bound_value(problem: _Problem, i: int, which: str) -> float:
+    """Bound ``which`` ("lo" or "hi") of tuned parameter ``i`` of ``problem``, in the
+    parameter's SI unit (as given, or the default)."""
+    return float((problem.lo if which == "lo" else problem.hi)[i])
 
 
 def pareto_front(

@@ -1,6 +1,6 @@
 """Closed-form periodic steady state for z = z0 cos(omega t): a regular expansion in z0.
 
-About the true static equilibrium (MODEL.md), xi = x - xs obeys
+About the true static equilibrium (docs/model.md), xi = x - xs obeys
 
     M xi'' + C xi' + K xi + mu1 xi1^2 e1 = f(t),   f = (-k2 z - c2 z' - m1 z'', k2 z + c2 z').
 
@@ -38,104 +38,70 @@ import jax.numpy as jnp
 
 from .._errors import QcarInputError, warn_if_float32
 from ..model._car import QuarterCar
-from ..model._linear import dynamic_stiffness, tire_stiffness
-from ..model._normal_form import _check_about, normal_form
-from ._harmonics import Harmonics
+from ..model._equations import harmonic_forcing, require_equilibrium
+from ..model._linear import check_about, dynamic_stiffness, tire_stiffness
+from ..model._normal_form import build_normal_form
+from ._harmonics import ChannelHarmonics, Harmonics, pad_harmonics
+from ._method import AbstractSteadyStateMethod
 from ._multiple_scales import resonance_parameters
+from ._result import RESULTS, Expansion, SteadyState, where_result
 
-#: default validity thresholds (see `AsymptoticSteadyState`)
+__all__ = [
+    "AsymptoticSteadyState",
+    "ChannelHarmonics",
+    "ClosedForm",
+    "asymptotic_steady_state",
+    "asymptotic_sweep",
+    "series_terms",
+]
+
+#: default validity thresholds (see `ClosedForm`)
 DEFAULT_TOL = 0.1
 DEFAULT_ESCAPE_TOL = 0.5
 DEFAULT_RESONANCE_TOL = 0.1
 
 
-class ChannelHarmonics(eqx.Module):
-    """Mean and harmonics of one scalar channel: c(t) = mean + sum_k (cos_k cos k w t +
-    sin_k sin k w t). Shapes ``mean (...)``, ``cos (..., H)``, ``sin (..., H)``."""
-
-    mean: jnp.ndarray
-    cos: jnp.ndarray
-    sin: jnp.ndarray
-
-    def amplitude(self, k: int = 1):
-        """Amplitude sqrt(c_k^2 + s_k^2) of harmonic k, shape (...)."""
-        return jnp.hypot(self.cos[..., k - 1], self.sin[..., k - 1])
-
-    def evaluate(self, omega, t):
-        """The channel at scalar time t [s] for frequency omega [rad/s], shape (...)."""
-        k = jnp.arange(1, self.cos.shape[-1] + 1)
-        ph = k * jnp.asarray(omega)[..., None] * t
-        return self.mean + jnp.sum(self.cos * jnp.cos(ph) + self.sin * jnp.sin(ph), axis=-1)
+#: the closed form's result type: the one `SteadyState` (old name kept). Its closed-form
+#: diagnostics are ``r.expansion`` (`Expansion`): ``order``, ``about``, ``tire_force``
+#: (dynamic tire load F_t(t) - (m1+m2) g [N], harmonics 0..N, mean exactly 0 about the
+#: equilibrium), ``truncation_ratio``, ``escape_margin``, ``resonance_ratio``, each also a
+#: property of the result; ``valid`` = ``converged``: all finite, truncation_ratio <= tol,
+#: no tire tension, escape_margin >= escape_tol, max resonance_ratio <= resonance_tol.
+AsymptoticSteadyState = SteadyState
 
 
-class AsymptoticSteadyState(eqx.Module):
-    """Closed-form steady state for z = z0 cos(omega t), truncated at ``order`` (N).
+class ClosedForm(AbstractSteadyStateMethod):
+    """The closed-form steady state: the regular expansion in z0 truncated at ``order`` N.
 
-    Batch dims ``...`` are those of omega/z0. All fields SI.
-
-    Attributes:
-        omega: excitation frequency [rad/s]; z0: road amplitude [m].
-        order: N (static); about: ``"equilibrium"`` or ``"origin"`` (static).
-        harmonics: `Harmonics` of xi = x - xs (x1 tire elongation, x2 sprung mass, from the
-            TRUE static equilibrium in both variants): ``mean (...,2)``, ``cos``/``sin``
-            ``(...,2,N)`` [m].
-        tire_force: dynamic tire load F_t(t) - (m1+m2) g [N], F_t = -(k1 x1 + mu1 x1^2)
-            (compression positive), harmonics 0..N (its mean is exactly 0 about the
-            equilibrium, MODEL.md's averaged identity).
-        suspension_deflection (property): xb2 - xb1 - (x2s - x1s) = xi2 - xi1 - z [m].
-        sprung_acceleration (property): x2'' [m/s^2].
-        truncation_ratio: size of the last retained order over the first (N >= 2; for
-            N = 1 the computed, not retained, order-2 term over the first), each measured
-            as the RMS over a period of (xi1, xi2): sqrt(sum of mean^2 + (c_k^2+s_k^2)/2).
-            ~ the series' error relative to its leading term, over the expansion parameter.
-        x1_max, x1_min: extremes of the tire elongation x1 = x1s + xi1(t) over a period [m]
-            (one Newton step on the phase from the extremes of harmonic 1).
-        tire_tension: x1_max > 0: the model's tire pulls on the road (a real one lifts off).
-        escape_margin: 1 - (excursion of xi1 toward the saddle of the cubic tire potential)
-            / (distance kappa/|mu1| from the equilibrium to the saddle); 1 = far, 0 = at the
-            saddle, 0.5 = where the tangent tire stiffness vanishes.
-        resonance_ratio: (..., 2) per mode, |kappa_j| A_j^2 / |omega - omega_j + i mu_j|:
-            the backbone frequency shift at this point's first-harmonic tire amplitude A_j
-            carried by mode j, over the distance to the damped linear resonance. The regular
-            expansion needs it small; near a lightly damped resonance use the
-            multiple-scales frequency response (`qcar_jax.frequency_response`) instead.
-        valid: all finite, truncation_ratio <= tol, no tire tension, escape_margin >=
-            escape_tol, max resonance_ratio <= resonance_tol.
+    ``about``: ``"equilibrium"`` (default, the true static equilibrium) or ``"origin"``
+    (the paper's expansion about x = 0), both reported relative to the true equilibrium.
+    ``tol``, ``escape_tol``, ``resonance_tol``: validity thresholds for
+    ``truncation_ratio``, ``escape_margin`` and ``resonance_ratio`` (see `Expansion`); a
+    point failing one is ``converged = valid = False`` with the `RESULTS` code of the
+    first failing check. Closed form: elementwise over any batch shape of omega and z0,
+    jitted, differentiable; it reports N harmonics (``harmonics`` pads or truncates).
     """
 
-    omega: jnp.ndarray
-    z0: jnp.ndarray
-    order: int = eqx.field(static=True)
-    about: str = eqx.field(static=True)
-    harmonics: Harmonics
-    tire_force: ChannelHarmonics
-    truncation_ratio: jnp.ndarray
-    x1_max: jnp.ndarray
-    x1_min: jnp.ndarray
-    tire_tension: jnp.ndarray
-    escape_margin: jnp.ndarray
-    resonance_ratio: jnp.ndarray
-    valid: jnp.ndarray
+    order: int = eqx.field(static=True, default=3)
+    about: str = eqx.field(static=True, default="equilibrium")
+    tol: float = eqx.field(static=True, default=DEFAULT_TOL)
+    escape_tol: float = eqx.field(static=True, default=DEFAULT_ESCAPE_TOL)
+    resonance_tol: float = eqx.field(static=True, default=DEFAULT_RESONANCE_TOL)
 
-    @property
-    def suspension_deflection(self) -> ChannelHarmonics:
-        """xb2 - xb1 - (x2s - x1s) = xi2 - xi1 - z [m] (zero at rest)."""
-        h = self.harmonics
-        first = (jnp.arange(1, self.order + 1) == 1).astype(h.cos.dtype)
-        return ChannelHarmonics(
-            h.mean[..., 1] - h.mean[..., 0],
-            h.cos[..., 1, :] - h.cos[..., 0, :] - self.z0[..., None] * first,
-            h.sin[..., 1, :] - h.sin[..., 0, :],
+    def steady_state(self, car, omega, z0, *, harmonics=None, guess=None, guess_order=1):
+        r = _steady_state_jit(
+            car,
+            omega,
+            z0,
+            self.tol,
+            self.escape_tol,
+            self.resonance_tol,
+            order=self.order,
+            about=self.about,
         )
-
-    @property
-    def sprung_acceleration(self) -> ChannelHarmonics:
-        """x2'' [m/s^2] (no mean)."""
-        h = self.harmonics
-        kw2 = (jnp.arange(1, self.order + 1) * self.omega[..., None]) ** 2
-        return ChannelHarmonics(
-            jnp.zeros_like(h.mean[..., 1]), -kw2 * h.cos[..., 1, :], -kw2 * h.sin[..., 1, :]
-        )
+        if harmonics is None:
+            return r
+        return eqx.tree_at(lambda t: t.harmonics, r, pad_harmonics(r.harmonics, int(harmonics)))
 
 
 # ---------------------------------------------------------------------------
@@ -210,8 +176,39 @@ def _inv(z):
     return jax.lax.complex(re, -im) / (re * re + im * im)
 
 
+def _products(X1prev, *, n: int, ks):
+    """The order-n part S^(n) of x1^2 from the lower orders X1prev (one-sided dicts)."""
+    Sn: dict = {}
+    for a in range(1, n // 2 + 1):
+        bb = n - a
+        part = _convolve(X1prev[a - 1], X1prev[bb - 1], ks)
+        fac = 1.0 if a == bb else 2.0
+        for k, v in part.items():
+            v = jnp.real(v) if k == 0 else v
+            Sn[k] = fac * v if k not in Sn else Sn[k] + fac * v
+    return Sn
+
+
+def _solve_order(mu1, Sn, comp):
+    """X^(n)_k = -mu1 S^(n)_k Z(k omega)^-1 e1 for both channels."""
+    X1n, X2n = {}, {}
+    for k, sk in Sn.items():
+        g1, g2 = comp[k]
+        force = -mu1 * sk
+        X1n[k] = force * g1
+        X2n[k] = force * g2
+    return X1n, X2n
+
+
 def series_terms(
-    car: QuarterCar, omega, z0, n_orders: int, about: str = "equilibrium", *, barrier=None
+    car: QuarterCar,
+    omega,
+    z0,
+    n_orders: int,
+    about: str = "equilibrium",
+    *,
+    barrier=None,
+    kappa=None,
 ):
     """The terms of the expansion, order by order (building block; not jitted).
 
@@ -219,11 +216,11 @@ def series_terms(
     holding the two-sided Fourier coefficients X_k (k >= 0, complex; k = 0 real) such
     that xi^(n)(t) = sum_k X_k e^{i k omega t} with X_-k = conj X_k, of x1 and x2 measured
     from the expansion point (the equilibrium, or x = 0 for ``about="origin"``), and S[n-1]
-    those of the order-n part of x1^2 (S[0] = {}).
+    those of the order-n part of x1^2 (S[0] = {}). ``kappa``: the equilibrium's tangent
+    tire stiffness if already computed (pure: no check here).
     """
-    _check_about(about)
     B = barrier or _no_barrier
-    kt = tire_stiffness(car, about)
+    kt = tire_stiffness(car, about, kappa)
     omega = jnp.asarray(omega, dtype=float)
     z0 = jnp.asarray(z0, dtype=float)
     omega, z0 = jnp.broadcast_arrays(omega, z0)
@@ -243,9 +240,9 @@ def series_terms(
             if k == 1:
                 z11_1 = z11
         # order 1: Z^-1 f z0/2, f = (-k2 - i w c2 + m1 w^2, k2 + i w c2) (erratum 2 kept)
-        b = car.k2 + 1j * omega * car.c2  # = -Z12
+        f1, b = harmonic_forcing(car, omega)  # b = f2 = -Z12
         half = 0.5 * z0
-        f1 = (car.m1 * omega * omega - b) * half
+        f1 = f1 * half
         f2 = b * half
         x1 = comp[1][0] * f1 + comp[1][1] * f2  # (Z22 f1 + b f2)/det
         x2 = (b * f1 + z11_1 * f2) * invs[0]
@@ -263,28 +260,8 @@ def series_terms(
     for n in range(2, n_orders + 1):
         ks = _support(n, about)
 
-        def products(X1prev, n=n, ks=ks):
-            Sn: dict = {}
-            for a in range(1, n // 2 + 1):
-                bb = n - a
-                part = _convolve(X1prev[a - 1], X1prev[bb - 1], ks)
-                fac = 1.0 if a == bb else 2.0
-                for k, v in part.items():
-                    v = jnp.real(v) if k == 0 else v
-                    Sn[k] = fac * v if k not in Sn else Sn[k] + fac * v
-            return Sn
-
-        def solve(Sn, comp):
-            X1n, X2n = {}, {}
-            for k, sk in Sn.items():
-                g1, g2 = comp[k]
-                force = -car.mu1 * sk
-                X1n[k] = force * g1
-                X2n[k] = force * g2
-            return X1n, X2n
-
-        Sn = B(products, list(X1))
-        X1n, X2n = B(solve, Sn, {k: comp[k] for k in Sn})
+        Sn = B(functools.partial(_products, n=n, ks=ks), list(X1))
+        X1n, X2n = B(functools.partial(_solve_order, car.mu1), Sn, {k: comp[k] for k in Sn})
         X1.append(X1n)
         X2.append(X2n)
         S.append(Sn)
@@ -359,102 +336,128 @@ def _extremes(mean, cos, sin):
     return out[0], out[1]
 
 
-def _steady_state(car, omega, z0, order, about, tol, escape_tol, resonance_tol, barrier=None):
+def _check_args(order, about) -> None:
     if not isinstance(order, int) or isinstance(order, bool) or order < 1:
         raise QcarInputError(f"order = {order!r} must be an integer >= 1")
-    _check_about(about)
+    check_about(about)
+
+
+def _assemble(car, N, about, shape, static, kt, X1, X2, S):
+    """Real harmonics (mean, cos, sin) of xi1, xi2 and the dynamic tire load, order N."""
+    x1s, x2s, _ = static
+    A1 = _accumulate(X1, N)
+    A2 = _accumulate(X2, N)
+    m1, c1, s1 = _to_real(A1, N, shape)
+    m2, c2, s2 = _to_real(A2, N, shape)
+    if about == "origin":  # report relative to the true equilibrium
+        m1 = m1 - x1s
+        m2 = m2 - x2s
+    # dynamic tire load, truncated consistently at order N
+    sq = _accumulate(S, N)  # x1^2 (order >= 2 part), from the expansion point
+    tf = {k: -kt * v for k, v in A1.items()}
+    for k, v in sq.items():
+        tf[k] = tf.get(k, 0.0) - car.mu1 * v
+    tm, tc, ts = _to_real(tf, N, shape)
+    if about == "origin":
+        tm = tm - car.weight  # x = 0 is the unloaded tire: subtract the static load
+    return (m1, c1, s1), (m2, c2, s2), (tm, tc, ts)
+
+
+def _diagnostics(N, nf, rp, X1, X2, omega):
+    """(truncation_ratio, resonance_ratio) of the series terms X1, X2."""
+    norms = [_order_norm(X1[n], X2[n]) for n in (0, max(N, 2) - 1)]
+    ratio = _safe_div(norms[1], norms[0])
+    # resonance nearness: backbone shift at this amplitude vs distance to the damped pole
+    Y = nf.P_inv[:, 0] * X1[0][1][..., None] + nf.P_inv[:, 1] * X2[0][1][..., None]
+    A_mode2 = 4.0 * (jnp.real(Y) ** 2 + jnp.imag(Y) ** 2) * nf.P[0] ** 2
+    dist = jnp.hypot(omega[..., None] - rp.omega, rp.mu)
+    return ratio, jnp.abs(rp.kappa) * A_mode2 / dist
+
+
+def _verdict(car, static, tols, x1h, x2h, ratio, res_ratio):
+    """(x1_max, x1_min, tension, escape_margin, valid, result code) of the closed form."""
+    tol, escape_tol, resonance_tol = tols
+    x1s, _, kap = static
+    m1, c1, s1 = x1h
+    xi_max, xi_min = _extremes(m1, c1, s1)
+    tension = x1s + xi_max > 0
+    mu = car.mu1
+    excursion = jnp.maximum(jnp.maximum(-mu * xi_min, -mu * xi_max), 0.0)
+    escape_margin = 1.0 - excursion / kap
+    finite = jnp.isfinite(m1) & jnp.isfinite(x2h[0])
+    for a in (c1, s1, x2h[1], x2h[2]):
+        finite = finite & jnp.all(jnp.isfinite(a), axis=-1)
+    near_escape = escape_margin < escape_tol
+    truncated = ratio > tol
+    valid = (
+        finite
+        & (ratio <= tol)
+        & ~tension
+        & (escape_margin >= escape_tol)
+        & (jnp.max(res_ratio, axis=-1) <= resonance_tol)
+    )
+    # the first failing check (RESULTS' documented order)
+    code = where_result(truncated, RESULTS.truncation, RESULTS.near_resonance)
+    code = where_result(tension, RESULTS.tire_tension, code)
+    code = where_result(near_escape, RESULTS.near_escape, code)
+    code = where_result(finite, code, RESULTS.not_finite)
+    code = where_result(valid, RESULTS.successful, code)
+    return x1s + xi_max, x1s + xi_min, tension, escape_margin, valid, code
+
+
+def _steady_state(
+    car, omega, z0, order, about, tol, escape_tol, resonance_tol, static, barrier=None
+):
+    """The closed form at given ``static`` = (x1s, x2s, kappa) (checked by the caller)."""
     warn_if_float32(car.k1, omega)
     B = barrier or _no_barrier
     omega = jnp.asarray(omega, dtype=float)
     z0 = jnp.asarray(z0, dtype=float)
     omega, z0 = jnp.broadcast_arrays(omega, z0)
-    shape = omega.shape
     N = order
     n_terms = max(N, 2)  # order 2 is the truncation estimate when N = 1
-    X1, X2, S = series_terms(car, omega, z0, n_terms, about, barrier=barrier)
-    x1s, x2s, kap = car.static_equilibrium()
-    kt = tire_stiffness(car, about)
-    nf = normal_form(car, about)
-    rp = resonance_parameters(car, about)
-
-    def assemble(X1, X2, S):
-        A1 = _accumulate(X1, N)
-        A2 = _accumulate(X2, N)
-        m1, c1, s1 = _to_real(A1, N, shape)
-        m2, c2, s2 = _to_real(A2, N, shape)
-        if about == "origin":  # report relative to the true equilibrium
-            m1 = m1 - x1s
-            m2 = m2 - x2s
-        # dynamic tire load, truncated consistently at order N
-        sq = _accumulate(S, N)  # x1^2 (order >= 2 part), from the expansion point
-        tf = {k: -kt * v for k, v in A1.items()}
-        for k, v in sq.items():
-            tf[k] = tf.get(k, 0.0) - car.mu1 * v
-        tm, tc, ts = _to_real(tf, N, shape)
-        if about == "origin":
-            tm = tm - car.weight  # x = 0 is the unloaded tire: subtract the static load
-        return (m1, c1, s1), (m2, c2, s2), (tm, tc, ts)
-
+    X1, X2, S = series_terms(car, omega, z0, n_terms, about, barrier=barrier, kappa=static[2])
+    kt = tire_stiffness(car, about, static[2])
+    nf = build_normal_form(car, about, static)
+    rp = resonance_parameters(car, about, nf=nf)
+    assemble = functools.partial(_assemble, car, N, about, omega.shape, static, kt)
     x1h, x2h, tire = B(assemble, X1, X2, S)
-
-    def diagnostics(X1, X2, omega):
-        norms = [_order_norm(X1[n], X2[n]) for n in (0, max(N, 2) - 1)]
-        ratio = _safe_div(norms[1], norms[0])
-        # resonance nearness: backbone shift at this amplitude vs distance to the damped pole
-        Y = nf.P_inv[:, 0] * X1[0][1][..., None] + nf.P_inv[:, 1] * X2[0][1][..., None]
-        A_mode2 = 4.0 * (jnp.real(Y) ** 2 + jnp.imag(Y) ** 2) * nf.P[0] ** 2
-        dist = jnp.hypot(omega[..., None] - rp.omega, rp.mu)
-        return ratio, jnp.abs(rp.kappa) * A_mode2 / dist
-
-    ratio, res_ratio = B(diagnostics, X1, X2, omega)
-    m1, c1, s1 = x1h
-    m2, c2, s2 = x2h
-
-    def verdict(x1h, x2h, ratio, res_ratio):
-        m1, c1, s1 = x1h
-        xi_max, xi_min = _extremes(m1, c1, s1)
-        tension = x1s + xi_max > 0
-        mu = car.mu1
-        excursion = jnp.maximum(jnp.maximum(-mu * xi_min, -mu * xi_max), 0.0)
-        escape_margin = 1.0 - excursion / kap
-        finite = jnp.isfinite(m1) & jnp.isfinite(x2h[0])
-        for a in (c1, s1, x2h[1], x2h[2]):
-            finite = finite & jnp.all(jnp.isfinite(a), axis=-1)
-        valid = (
-            finite
-            & (ratio <= tol)
-            & ~tension
-            & (escape_margin >= escape_tol)
-            & (jnp.max(res_ratio, axis=-1) <= resonance_tol)
-        )
-        return x1s + xi_max, x1s + xi_min, tension, escape_margin, valid
-
-    x1_max, x1_min, tension, escape_margin, valid = B(verdict, x1h, x2h, ratio, res_ratio)
+    ratio, res_ratio = B(functools.partial(_diagnostics, N, nf, rp), X1, X2, omega)
+    verdict = functools.partial(_verdict, car, static, (tol, escape_tol, resonance_tol))
+    x1_max, x1_min, tension, margin, valid, code = B(verdict, x1h, x2h, ratio, res_ratio)
+    (m1, c1, s1), (m2, c2, s2) = x1h, x2h
     harm = Harmonics(
         mean=jnp.stack([m1, m2], axis=-1),
         cos=jnp.stack([c1, c2], axis=-2),
         sin=jnp.stack([s1, s2], axis=-2),
     )
-    return AsymptoticSteadyState(
-        omega=omega,
-        z0=z0,
+    expansion = Expansion(
         order=N,
         about=about,
-        harmonics=harm,
         tire_force=ChannelHarmonics(*tire),
         truncation_ratio=ratio,
-        x1_max=x1_max,
-        x1_min=x1_min,
-        tire_tension=tension,
-        escape_margin=escape_margin,
+        escape_margin=margin,
         resonance_ratio=res_ratio,
-        valid=valid,
+    )
+    return SteadyState(
+        omega=omega,
+        z0=z0,
+        harmonics=harm,
+        converged=valid,
+        tire_tension=tension,
+        escaped=margin < 0.0,
+        x1_min=x1_min,
+        x1_max=x1_max,
+        result=code,
+        expansion=expansion,
     )
 
 
 @functools.partial(jax.jit, static_argnames=("order", "about"))
 def _steady_state_jit(car, omega, z0, tol, escape_tol, resonance_tol, *, order, about):
-    return _steady_state(car, omega, z0, order, about, tol, escape_tol, resonance_tol)
+    _check_args(order, about)
+    static = require_equilibrium(car)  # the one check of the call
+    return _steady_state(car, omega, z0, order, about, tol, escape_tol, resonance_tol, static)
 
 
 #: points per chunk of `asymptotic_sweep` (intermediates stay in cache)
@@ -466,10 +469,12 @@ def _sweep_jit(car, omegas, z0, tol, escape_tol, resonance_tol, *, order, about,
     n = omegas.shape[0]
     z0 = jnp.broadcast_to(jnp.asarray(z0, dtype=float), omegas.shape)
     barrier = _make_barrier(omegas[0])
+    _check_args(order, about)
+    static = require_equilibrium(car)  # the one check of the call, outside the chunk loop
 
     def run(om, zz):
         return _steady_state(
-            car, om, zz, order, about, tol, escape_tol, resonance_tol, barrier=barrier
+            car, om, zz, order, about, tol, escape_tol, resonance_tol, static, barrier=barrier
         )
 
     if n <= chunk:
@@ -514,11 +519,13 @@ def asymptotic_steady_state(
             (the paper's expansion about x = 0, gravity as an O(eps) force), both reported
             relative to the true equilibrium.
         tol, escape_tol, resonance_tol: validity thresholds for ``truncation_ratio``,
-            ``escape_margin`` and ``resonance_ratio`` (see `AsymptoticSteadyState`).
+            ``escape_margin`` and ``resonance_ratio`` (see `ClosedForm`).
 
     Pure and jitted (``order``/``about`` static); vmappable over omega, z0 and cars, and
     differentiable in every parameter, omega and z0. For many frequencies prefer
-    `asymptotic_sweep` (same values, several times faster on CPU).
+    `asymptotic_sweep` (same values, several times faster on CPU). The same as
+    ``steady_state(car, omega, z0, method=ClosedForm(order, about, ...))``; returns a
+    `SteadyState` with ``expansion`` diagnostics.
     """
     return _steady_state_jit(
         car, omega, z0, tol, escape_tol, resonance_tol, order=order, about=about

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-import numpy as np
 
 
 class Harmonics(eqx.Module):
@@ -39,27 +38,29 @@ class Harmonics(eqx.Module):
         return self.mean + jnp.sum(self.cos * jnp.cos(ph) + self.sin * jnp.sin(ph), axis=-1)
 
 
-def sweep_header(H: int, prefix: str = "") -> list[str]:
-    """Sweep CSV column names of FORMATS.md (without ``omega`` and flags)."""
-    cols = []
-    for ch in ("x1", "x2"):
-        cols.append(f"{prefix}{ch}_mean")
-        for k in range(1, H + 1):
-            cols += [f"{prefix}{ch}_c{k}", f"{prefix}{ch}_s{k}"]
-    return cols
+class ChannelHarmonics(eqx.Module):
+    """Mean and harmonics of one scalar channel: c(t) = mean + sum_k (cos_k cos k w t +
+    sin_k sin k w t). Shapes ``mean (...)``, ``cos (..., H)``, ``sin (..., H)``."""
+
+    mean: jnp.ndarray
+    cos: jnp.ndarray
+    sin: jnp.ndarray
+
+    def amplitude(self, k: int = 1):
+        """Amplitude sqrt(c_k^2 + s_k^2) of harmonic k, shape (...)."""
+        return jnp.hypot(self.cos[..., k - 1], self.sin[..., k - 1])
+
+    def evaluate(self, omega, t):
+        """The channel at scalar time t [s] for frequency omega [rad/s], shape (...)."""
+        k = jnp.arange(1, self.cos.shape[-1] + 1)
+        ph = k * jnp.asarray(omega)[..., None] * t
+        return self.mean + jnp.sum(self.cos * jnp.cos(ph) + self.sin * jnp.sin(ph), axis=-1)
 
 
-def sweep_columns(h: Harmonics, H: int, prefix: str = "") -> dict[str, np.ndarray]:
-    """{column: values} for a batch of `Harmonics` (batch shape (N,)), H harmonics
-    (missing harmonics are written as 0)."""
-    mean, cos, sin = (np.asarray(a) for a in (h.mean, h.cos, h.sin))
-    Hh = cos.shape[-1]
-    out = {}
-    for i, ch in enumerate(("x1", "x2")):
-        out[f"{prefix}{ch}_mean"] = mean[:, i]
-        for k in range(1, H + 1):
-            c = cos[:, i, k - 1] if k <= Hh else np.zeros(len(mean))
-            s = sin[:, i, k - 1] if k <= Hh else np.zeros(len(mean))
-            out[f"{prefix}{ch}_c{k}"] = c
-            out[f"{prefix}{ch}_s{k}"] = s
-    return out
+def pad_harmonics(h: Harmonics, H: int) -> Harmonics:
+    """``h`` with exactly H harmonics: truncated, or padded with zero coefficients."""
+    Hh = h.cos.shape[-1]
+    if Hh >= H:
+        return Harmonics(mean=h.mean, cos=h.cos[..., :H], sin=h.sin[..., :H])
+    pad = [(0, 0)] * (h.cos.ndim - 1) + [(0, H - Hh)]
+    return Harmonics(mean=h.mean, cos=jnp.pad(h.cos, pad), sin=jnp.pad(h.sin, pad))

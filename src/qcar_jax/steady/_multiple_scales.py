@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 
 from ..model._car import QuarterCar
-from ..model._normal_form import normal_form
+from ..model._normal_form import NormalForm, normal_form
 
 #: r = F^2 |kappa| / (2 mu^3) above which the response curve folds (cusp value 4/(3 sqrt 3))
 CUSP_R = 4.0 / (3.0 * 3.0**0.5)
@@ -73,7 +73,7 @@ def backbone(car: QuarterCar, about: str = "equilibrium"):
     """Backbone coefficients kappa_j, shape (2,) [rad/s/m^2], mode 1 (body) then 2 (wheel).
 
     omega_NL,j(A) = omega_j + kappa_j A^2, A the first-harmonic tire-deflection amplitude
-    carried by mode j (FORMATS.md ``backbone``), undamped, including the coupling through
+    carried by mode j (docs/formats.md ``backbone``), undamped, including the coupling through
     the other mode. ``about="origin"`` gives the paper's expansion about x = 0 (k1 as tire
     stiffness, gravity ignored), for comparison. Jittable, differentiable.
     """
@@ -98,9 +98,16 @@ class ResonanceParameters(eqx.Module):
     tire_share: jnp.ndarray
 
 
-def resonance_parameters(car: QuarterCar, about: str = "equilibrium") -> ResonanceParameters:
-    """The constants of `frequency_response` / `fold_points` for both modes."""
-    nf = normal_form(car, about)
+def resonance_parameters(
+    car: QuarterCar, about: str = "equilibrium", *, nf: NormalForm | None = None
+) -> ResonanceParameters:
+    """The constants of `frequency_response` / `fold_points` for both modes.
+
+    ``nf``: the car's `NormalForm` about ``about`` if already computed (then ``car`` is
+    not read again and no check is repeated).
+    """
+    if nf is None:
+        nf = normal_form(car, about)
     w = nf.omega
     kp = modal_backbone(w, nf.quadratic)
     p1 = jnp.abs(nf.P[0])

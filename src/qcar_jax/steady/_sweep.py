@@ -1,6 +1,7 @@
 """Batched exact steady states: broadcasting, chunking and sharding over devices.
 
-`exact_sweep` evaluates `periodic_steady_state` for any batch of (vehicle, z0,
+`exact_sweep` evaluates an exact method (`AbstractPeriodicMethod.solve` from
+`start_vector`, i.e. `periodic_steady_state`) for any batch of (vehicle, z0,
 omega): the inputs broadcast against each other (NumPy rules; a batched
 `QuarterCar` has fields with a leading shape), the flattened batch is cut into
 chunks of fixed size (so memory stays bounded for 1e6 points and the compiled
@@ -21,12 +22,15 @@ import math
 import equinox as eqx
 import jax
 import numpy as np
+from jax.experimental import multihost_utils
 from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from .._progress import Progress
 from ..model._car import PARAM_NAMES, QuarterCar
-from ._periodic import PeriodicSteadyState, _default_method, _guess_vec, _hb_size, _solve
+from ._orbit import AbstractPeriodicMethod, start_vector
+from ._periodic import periodic_method
+from ._result import SteadyState
 
 __all__ = ["exact_sweep", "sweep_mesh"]
 
@@ -41,19 +45,19 @@ def sweep_mesh(devices=None) -> jax.sharding.Mesh:
     return jax.sharding.Mesh(np.array(devs), (_AXIS,))
 
 
-def _point_fn(method, H: int, H_hb: int, guess_order: int, lapack: bool):
+def _point_fn(method: AbstractPeriodicMethod, H: int, H_hb: int, guess_order: int, lapack: bool):
     def one(row):
         car = QuarterCar(*(row[i] for i in range(7)))
         omega, z0 = row[7], row[8]
-        c0 = _guess_vec(car, omega, z0, None, H_hb, guess_order)
-        return _solve(car, omega, z0, c0, H, method, H_hb, lapack)[0]
+        c0 = start_vector(car, omega, z0, None, H_hb, guess_order)
+        return method.solve(car, omega, z0, c0, H, lapack=lapack)[0]
 
     return one
 
 
 def _uses_lapack(mesh) -> bool:
     """LAPACK calls are avoided only when several CPU devices run the program at once
-    (measured to hang there, see `_periodic._solve_linear`)."""
+    (measured to hang there, see `solve_linear`)."""
     devs = list(mesh.devices.flat)
     return len(devs) == 1 or devs[0].platform != "cpu"
 
@@ -74,8 +78,6 @@ def _compiled(method, H: int, H_hb: int, guess_order: int, mesh):
 def _to_host(x) -> np.ndarray:
     if getattr(x, "is_fully_addressable", True):
         return np.asarray(x)
-    from jax.experimental import multihost_utils
-
     return np.asarray(multihost_utils.process_allgather(x, tiled=True))
 
 
@@ -98,7 +100,7 @@ def exact_sweep(
     progress: bool | Progress | None = None,
     guess_order: int = 1,
     mesh: jax.sharding.Mesh | None = None,
-) -> PeriodicSteadyState:
+) -> SteadyState:
     """Exact periodic steady states for a batch of (vehicle, z0, omega).
 
     Args:
@@ -116,16 +118,16 @@ def exact_sweep(
             there is more than one chunk, ``True``/``False``, or a `Progress`.
         mesh: device mesh (default all devices, `sweep_mesh`).
 
-    Returns a `PeriodicSteadyState` of NumPy arrays with the broadcast batch shape.
+    Returns a `SteadyState` of NumPy arrays with the broadcast batch shape.
     Failing points (no convergence, escape from the tire potential well) are
     flagged (``converged=False``, ``escaped``) with NaN coefficients; they never
     abort the batch. Runs with x64 (float64) enabled.
     """
-    method = _default_method(method)
+    method = periodic_method(method)
     H = int(harmonics)
     if H < 1:
         raise ValueError(f"harmonics must be >= 1, got {harmonics}")
-    H_hb = _hb_size(method, H)
+    H_hb = method.hb_size(H)
     fields = [np.asarray(getattr(car, k), dtype=float) for k in PARAM_NAMES]
     om = np.asarray(omegas, dtype=float)
     zz = np.asarray(z0, dtype=float)
@@ -167,7 +169,7 @@ def exact_sweep(
     return jax.tree.map(lambda a: a.reshape(shape + a.shape[1:]), res)
 
 
-def _host_floquet(r: PeriodicSteadyState) -> PeriodicSteadyState:
+def _host_floquet(r: SteadyState) -> SteadyState:
     """Floquet multipliers from the monodromy matrices, on the host (NumPy)."""
     conv = np.asarray(r.converged)
     Phi = np.where(conv[:, None, None], np.asarray(r.monodromy), 0.0)
@@ -177,4 +179,8 @@ def _host_floquet(r: PeriodicSteadyState) -> PeriodicSteadyState:
     maxf = np.where(conv, np.abs(mult[:, 0]), np.nan)
     with np.errstate(invalid="ignore"):
         stable = conv & (maxf < 1.0)
-    return eqx.tree_at(lambda t: (t.floquet, t.max_floquet, t.stable), r, (mult, maxf, stable))
+    return eqx.tree_at(
+        lambda t: (t.stability.floquet, t.stability.max_floquet, t.stability.stable),
+        r,
+        (mult, maxf, stable),
+    )

@@ -11,7 +11,7 @@ import optimistix as optx
 
 from .._errors import QcarInputError, warn_if_float32
 from ..model._car import QuarterCar
-from ..model._equations import accelerations, tire_force, vector_field
+from ..model._equations import output_channels, require_equilibrium, vector_field
 from ..model._roads import Road
 
 SIMULATE_COLUMNS = (
@@ -76,10 +76,11 @@ class Simulation(eqx.Module):
         )
 
 
-def equilibrium_state(car: QuarterCar, road: Road, t0=0.0):
+def equilibrium_state(car: QuarterCar, road: Road, t0=0.0, *, static=None):
     """Paper-coordinate state (x1, x2, v1, v2) of static equilibrium at rest on the
-    road height z(t0): the masses are still, so v1 = -z'(t0), v2 = 0."""
-    x1s, x2s, _ = car.static_equilibrium()
+    road height z(t0): the masses are still, so v1 = -z'(t0), v2 = 0. ``static``: the
+    car's `QuarterCar.static_equilibrium` if already computed (NaN where none exists)."""
+    x1s, x2s, _ = car.static_equilibrium() if static is None else static
     z, zd, _ = road(jnp.asarray(t0, dtype=float))
     return jnp.stack([x1s, x2s + z, -zd, jnp.zeros_like(x1s)])
 
@@ -125,9 +126,9 @@ def simulate(
     if ts is None:
         t0f, t1f = float(t0), float(t1)
         if not (np.isfinite(t1f) and t1f > t0f):
-            raise QcarInputError(f"t1 = {t1!r} must be finite and greater than t0 = {t0!r}")
+            raise QcarInputError(f"t1 = {t1f} must be finite and greater than t0 = {t0f}")
         if not (np.isfinite(dt) and dt > 0):
-            raise QcarInputError(f"dt = {dt!r} must be positive")
+            raise QcarInputError(f"dt = {float(dt)} must be positive")
         n = int(np.floor((t1f - t0f) / dt + 1e-9)) + 1
         ts = t0f + dt * np.arange(n)
     ts = jnp.asarray(ts, dtype=float)
@@ -153,13 +154,13 @@ def _simulate(
     car, road, t0, t1, ts, y0, solver, rtol, atol, max_steps, adjoint, detect_escape, throw
 ):
     warn_if_float32(car.k1, ts)
-    x1s, x2s, _ = car.static_equilibrium()
+    static = require_equilibrium(car)  # the one check of the call
     if y0 is None:
-        y0 = equilibrium_state(car, road, t0)
+        y0 = equilibrium_state(car, road, t0, static=static)
     y0 = jnp.asarray(y0, dtype=float)
     z0, zd0, _ = road(t0)
     yabs0 = jnp.stack([y0[0] + z0, y0[1], y0[2] + zd0, y0[3]])
-    saddle, _ = car.escape()
+    saddle, _ = car.escape(static)
 
     event = None
     if detect_escape:
@@ -193,22 +194,15 @@ def _simulate(
     valid = jnp.all(jnp.isfinite(ys), axis=1) & (ts <= t_escape)
     ys = jnp.where(valid[:, None], ys, jnp.nan)
     z, zd, _ = jax.vmap(road)(ts)
-    xb1, x2, vb1, v2 = ys[:, 0], ys[:, 1], ys[:, 2], ys[:, 3]
-    a1, a2 = accelerations(car, xb1, x2, vb1, v2, z)
-    x1 = xb1 - z
-    tension_mask = valid & (x1 > 0)
+    out = output_channels(
+        car, ys[:, 0], ys[:, 1], ys[:, 2], ys[:, 3], z, SIMULATE_COLUMNS[2:], zdot=zd, static=static
+    )
+    tension_mask = valid & (out["x1"] > 0)
     n_valid = jnp.sum(valid)
     return Simulation(
         t=ts,
         z=z,
-        x1=x1,
-        x2=x2,
-        v1=vb1 - zd,
-        v2=v2,
-        a1=a1,
-        a2=a2,
-        tire_force=tire_force(car, x1),
-        suspension_deflection=x2 - xb1 - (x2s - x1s),
+        **out,
         escaped=escaped,
         t_escape=t_escape,
         tension=jnp.any(tension_mask),

@@ -1,0 +1,124 @@
+"""The fit's model on a log's own sample grid.
+
+Driven by the measured ground height z (a natural cubic spline through the
+samples, `qcar_jax.model._spline`, differentiable in z) or by a known analytic
+`Road`, started at rest in static equilibrium on z(t0) plus an optional
+initial-state offset, and integrated with classical RK4 on the sample grid
+(``substeps`` RK4 steps per sample interval), so the model is evaluated exactly
+at the sample times and never steps across a spline knot. A Diffrax path
+(``integrator="diffrax"``: ``diffeqsolve`` with ``StepTo`` on the same grid,
+``SaveAt(ts=t)``, forward-mode adjoint) gives the same numbers; it is ~20-30x
+slower per Jacobian for this 4-state system on CPU (`experiments/bench_fit.py`
+measures both), so it is not the default.
+
+States are absolute: y = (xb1, x2, vb1, v2) [m, m, m/s, m/s] (docs/model.md); times [s].
+"""
+
+from __future__ import annotations
+
+import diffrax
+import jax
+import jax.numpy as jnp
+
+from ..model._car import QuarterCar
+from ..model._equations import accelerations, vector_field
+from ..model._roads import Road, Sampled
+from ..model._spline import evaluate, natural_spline_second_derivatives, values_at_fractions
+
+INTEGRATORS = ("rk4", "diffrax")
+
+
+def stage_inputs(t, z, n_valid, road: Road | None, substeps: int):
+    """Ground height at every RK4 stage time: (N-1, 2 substeps + 1) array, row i
+    at t_i + h_i k / (2 substeps), k = 0..2 substeps; and z at the samples (N,).
+    From the spline through the measured z (``road=None``) or from ``road``."""
+    K = 2 * substeps
+    b = jnp.arange(K + 1) / K
+    if road is None:
+        m = natural_spline_second_derivatives(t, z, n_valid)
+        return values_at_fractions(t, z, m, b), z
+    ts = t[:-1, None] + jnp.diff(t)[:, None] * b
+    zr = lambda s: road(s)[0]
+    zst = jax.vmap(jax.vmap(zr))(ts)
+    return zst, jax.vmap(zr)(t)
+
+
+def ground_velocity(t, z, n_valid, road: Road | None):
+    """Ground velocity z' [m/s] at the sample times ``t`` (N,): of ``road``, or (``road``
+    None) of the natural spline through the measured z that drives the model."""
+    if road is None:
+        return evaluate(t, z, natural_spline_second_derivatives(t, z, n_valid), t)[1]
+    return jax.vmap(lambda s: road(s)[1])(t)
+
+
+def integrate_rk4(car: QuarterCar, y0, t, zst, substeps: int):
+    """Classical RK4 of the equations of motion in absolute coordinates
+    y = (xb1, x2, vb1, v2), ``substeps`` steps per sample interval, with the
+    ground height at the stage times from `stage_inputs`. Returns (N, 4)."""
+
+    def f(y, zz):
+        a1, a2 = accelerations(car, y[0], y[1], y[2], y[3], zz)
+        return jnp.stack([y[2], y[3], a1, a2])
+
+    def body(y, xs):
+        h, zrow = xs
+        dt = h / substeps
+
+        def rk4(j, y):
+            zA, zM, zB = zrow[2 * j], zrow[2 * j + 1], zrow[2 * j + 2]
+            k1 = f(y, zA)
+            k2 = f(y + 0.5 * dt * k1, zM)
+            k3 = f(y + 0.5 * dt * k2, zM)
+            k4 = f(y + dt * k3, zB)
+            return y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+        if substeps <= 2:  # unrolled (fastest); a loop for more (compiles faster)
+            for j in range(substeps):
+                y = rk4(j, y)
+        else:
+            y = jax.lax.fori_loop(0, substeps, rk4, y)
+        return y, y
+
+    _, ys = jax.lax.scan(body, y0, (jnp.diff(t), zst))
+    return jnp.concatenate([y0[None], ys])
+
+
+def integrate_diffrax(car, y0, t, z, n_valid, road, substeps, *, solver=None, adjoint=None):
+    """The same model through ``diffrax.diffeqsolve`` (``StepTo`` on the sample
+    grid refined ``substeps`` times, ``SaveAt(ts=t)``; default Tsit5 and
+    ``diffrax.ForwardMode()``, which supports ``jax.jacfwd``). Returns (N, 4)."""
+    if road is None:
+        road = Sampled(t=t, zk=z, m=natural_spline_second_derivatives(t, z, n_valid))
+    frac = jnp.arange(substeps) / substeps
+    grid = jnp.concatenate([(t[:-1, None] + jnp.diff(t)[:, None] * frac).ravel(), t[-1:]])
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(vector_field),
+        solver or diffrax.Tsit5(),
+        t[0],
+        t[-1],
+        None,
+        y0,
+        args=(car, road),
+        saveat=diffrax.SaveAt(ts=t),
+        stepsize_controller=diffrax.StepTo(ts=grid),
+        adjoint=adjoint or diffrax.ForwardMode(),
+        max_steps=int(grid.shape[0]),
+        throw=False,
+    )
+    return sol.ys
+
+
+def simulate_on_grid(car: QuarterCar, dy0, t, z, n_valid, road, substeps: int, integrator: str):
+    """States (N, 4) [m, m, m/s, m/s] at the sample times ``t`` (N,) and the ground
+    height z (N,) [m] there, from rest in static equilibrium on z(t0) plus ``dy0``
+    (4,). ``z``: the measured ground height (its spline drives the model when
+    ``road`` is None; the first ``n_valid`` samples are real); ``integrator``
+    one of `INTEGRATORS`."""
+    zst, zs = stage_inputs(t, z, n_valid, road, substeps)
+    x1s, x2s, _ = car.static_equilibrium()
+    y0 = jnp.stack([x1s + zs[0], x2s + zs[0], 0.0 * x1s, 0.0 * x1s]) + dy0
+    if integrator == "diffrax":
+        ys = integrate_diffrax(car, y0, t, z, n_valid, road, substeps)
+    else:
+        ys = integrate_rk4(car, y0, t, zst, substeps)
+    return ys, zs

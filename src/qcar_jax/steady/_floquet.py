@@ -1,0 +1,82 @@
+"""Floquet multipliers of a periodic orbit: the monodromy matrix by the Magnus method.
+
+The variational equation of the z0-scaled equations (`._scaled`) along an orbit, for the
+state (u1, u2, u1', u2'), is integrated over one period by the fourth-order Magnus
+method (two Gauss points per step, matrix exponentials), which is exact for mu1 = 0 and
+agrees with the shooting monodromy to ~1e-9 at 64 steps. Matrix products only (no LAPACK
+call) except the eigenvalues of `floquet_multipliers`.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..model._equations import tire_increment_stiffness
+from ._scaled import ScaledPoint, scaled_matrices
+
+
+def first_order_matrix(p: ScaledPoint, u1):
+    """A(tau) of the variational equation for the state (u1, u2, u1', u2')."""
+    _, C, K = scaled_matrices(p)
+    om = p.omega
+    minv = 1.0 / jnp.stack([p.m1, p.m2])
+    u1c = jnp.clip(u1, -p.ulim, p.ulim) * (jnp.abs(u1) < p.ulim)
+    Kt = K.at[0, 0].set(tire_increment_stiffness(p.kap, p.mus, u1c) + p.k2)
+    top = jnp.concatenate([jnp.zeros((2, 2)), jnp.eye(2)], 1)
+    bot = jnp.concatenate([-Kt * minv[:, None] / om**2, -C * minv[:, None] / om], 1)
+    return jnp.concatenate([top, bot], 0)
+
+
+def expm(A, max_squarings: int = 16):
+    """Matrix exponential of small matrices (..., n, n) by scaling and squaring with a
+    degree-12 Taylor polynomial (|A / 2^s|_1 <= 1/2: truncation below 1e-14 relative).
+    Matrix products only (no LAPACK call), so it batches and shards well."""
+    nrm = jnp.max(jnp.sum(jnp.abs(A), axis=-2), axis=-1)
+    s = jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(nrm, 1e-300) / 0.5)), 0, max_squarings)
+    B = A / (2.0**s)[..., None, None]
+    eye = jnp.broadcast_to(jnp.eye(A.shape[-1], dtype=A.dtype), A.shape)
+    E = eye
+    for k in range(12, 0, -1):  # Horner: I + B/1 (I + B/2 (I + ...))
+        E = eye + (B @ E) / k
+
+    def square(i, E):
+        return jnp.where((i < s)[..., None, None], E @ E, E)
+
+    return jax.lax.fori_loop(0, max_squarings, square, E)
+
+
+def magnus_monodromy(p: ScaledPoint, c, H: int, steps: int):
+    """Monodromy matrix along the HB orbit c (fourth-order Magnus, ``steps`` steps),
+    returned in the balanced variables (u1, u2, u1'/sigma, u2'/sigma), sigma =
+    sqrt(kappa/m1)/omega: a similarity transform, so its eigenvalues are the Floquet
+    multipliers, and the exponentials need few squarings."""
+    h = 2.0 * np.pi / steps
+    g = np.array([0.5 - np.sqrt(3.0) / 6.0, 0.5 + np.sqrt(3.0) / 6.0])
+    taus = (np.arange(steps)[:, None] + g[None, :]) * h  # (steps, 2)
+    k = np.arange(1, H + 1)
+    Tg = np.concatenate(
+        [np.ones(taus.shape + (1,)), np.cos(taus[..., None] * k), np.sin(taus[..., None] * k)], -1
+    )
+    u1 = jnp.asarray(Tg) @ c[: 2 * H + 1]  # (steps, 2)
+    sig = jnp.sqrt(p.kap / p.m1) / p.omega
+    S = jnp.array([1.0, 1.0, 1.0, 1.0]).at[2:].set(sig)
+    bal = S[None, :] / S[:, None]  # S^-1 A S
+
+    def Ab(u):
+        return first_order_matrix(p, u) * bal
+
+    A1, A2 = jax.vmap(Ab)(u1[:, 0]), jax.vmap(Ab)(u1[:, 1])
+    Om = 0.5 * h * (A1 + A2) + (np.sqrt(3.0) / 12.0) * h**2 * (A2 @ A1 - A1 @ A2)
+    E = expm(Om)
+    return jax.lax.associative_scan(lambda a, b: b @ a, E)[-1]
+
+
+def floquet_multipliers(Phi, lapack: bool = True):
+    """The four Floquet multipliers (eigenvalues of the monodromy ``Phi``), by decreasing
+    modulus. ``lapack=False``: NaN (no eig call; `exact_sweep` fills them in on the host)."""
+    if lapack:
+        mult = jnp.linalg.eigvals(Phi)
+        return mult[jnp.argsort(-jnp.abs(mult))]
+    return jnp.full((4,), jnp.nan, dtype=jnp.result_type(Phi.dtype, jnp.complex64))

@@ -1,0 +1,114 @@
+"""What the exact methods share: `AbstractPeriodicMethod`, the Newton start, the result.
+
+An exact method (`HarmonicBalance`, `Shooting`) finds the periodic orbit by Newton's
+method from a start guess (the closed form of order ``guess_order``, or the linear
+response for order 1, `start_vector`) and reports it through `orbit_result`, which sets
+the flags of `SteadyState` the same way for both: no host callbacks (no
+``eqx.error_if``), failures flagged and NaN-filled, never raised.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import jax
+import jax.numpy as jnp
+
+from .._errors import warn_if_float32
+from ..model._car import QuarterCar
+from ._asymptotic import asymptotic_steady_state
+from ._floquet import floquet_multipliers
+from ._harmonics import Harmonics, pad_harmonics
+from ._method import AbstractSteadyStateMethod
+from ._result import RESULTS, SolverStats, Stability, SteadyState, where_result
+from ._scaled import ScaledPoint, linear_guess, scaled_point, to_vec
+
+#: harmonics reported by the exact methods unless asked otherwise
+DEFAULT_HARMONICS = 3
+
+
+class AbstractPeriodicMethod(AbstractSteadyStateMethod):
+    """An exact method: Newton on the periodic orbit (scalar point; vmap for batches).
+
+    Subclasses give `hb_size` (the harmonic-balance truncation used internally, which
+    sizes the coefficient vector of the start and of the solution) and `solve` (one
+    point from such a vector); `steady_state` is shared.
+    """
+
+    @abc.abstractmethod
+    def hb_size(self, H: int) -> int:
+        """Harmonics H_hb of the internal coefficient vectors for H reported harmonics."""
+
+    @abc.abstractmethod
+    def solve(self, car: QuarterCar, omega, z0, c_guess, harmonics: int, *, lapack=True):
+        """(`SteadyState`, scaled HB coefficient vector of the solution) of one point.
+
+        ``c_guess``: scaled HB coefficients, shape (2 (2 H_hb + 1),), H_hb =
+        ``hb_size(harmonics)`` (`start_vector`). ``lapack=False``: no LAPACK calls (see
+        `solve_linear`; the multipliers are then NaN, filled in on the host).
+        """
+
+    def steady_state(self, car, omega, z0, *, harmonics=None, guess=None, guess_order=1):
+        H = DEFAULT_HARMONICS if harmonics is None else harmonics
+        if int(H) < 1:
+            raise ValueError(f"harmonics must be >= 1, got {H}")
+        H = int(H)
+        warn_if_float32(car.k1, jnp.asarray(omega))
+        H_hb = self.hb_size(H)
+        c0 = start_vector(car, omega, z0, guess, H_hb, guess_order)
+        return self.solve(car, omega, z0, c0, H)[0]
+
+
+def start_guess(car: QuarterCar, omega, z0, H: int, order: int) -> Harmonics:
+    """Closed-form start of order ``order`` (1: the linear response), H harmonics [m]."""
+    if order > 1:
+        h = asymptotic_steady_state(car, omega, z0, order=order).harmonics
+        return pad_harmonics(h, H)
+    return linear_guess(car, omega, z0, harmonics=H)
+
+
+def start_vector(car: QuarterCar, omega, z0, guess: Harmonics | None, H_hb: int, order: int):
+    """Scaled HB coefficient vector (2 (2 H_hb + 1),) of ``guess`` (default `start_guess`)."""
+    p = scaled_point(car, omega, z0)
+    if guess is None:
+        guess = start_guess(car, omega, z0, H_hb, order)
+    return to_vec(pad_harmonics(guess, H_hb), p.scale)
+
+
+def orbit_result(p: ScaledPoint, z0, harm, Phi, u1s, w, conv, dn, it, left, lapack=True):
+    """The `SteadyState` of an exact method's last iterate (flags as documented there).
+
+    ``harm``: `Harmonics` [m]; ``Phi``: monodromy; ``u1s``: scaled u1 samples over a
+    period; ``w``: scaled state at tau = 0; ``conv``: Newton converged; ``dn``: last step;
+    ``it``: iterations; ``left``: an iterate left the potential well.
+    """
+    mult = floquet_multipliers(Phi, lapack)
+    x1 = p.x1s + p.scale * u1s
+    out_of_well = jnp.where(p.mus > 0, u1s < p.usad, u1s > p.usad)
+    escaped = jnp.any(out_of_well) | ~jnp.all(jnp.isfinite(u1s)) | ~jnp.isfinite(dn)
+    converged = conv & ~escaped & jnp.all(jnp.isfinite(Phi))
+    escaped = escaped | (left & ~converged)
+    maxf = jnp.where(converged, jnp.abs(mult[0]), jnp.nan)
+    nanh = jax.tree.map(lambda a: jnp.where(converged, a, jnp.nan), harm)
+    state0 = jnp.concatenate([w[:2], w[2:] * p.omega]) * p.scale
+    code = where_result(escaped, RESULTS.escaped, RESULTS.not_converged)
+    return SteadyState(
+        omega=p.omega,
+        z0=jnp.asarray(z0, dtype=float),
+        harmonics=nanh,
+        converged=converged,
+        tire_tension=converged & (jnp.max(x1) > 0),
+        escaped=escaped,
+        x1_min=jnp.where(converged, jnp.min(x1), jnp.nan),
+        x1_max=jnp.where(converged, jnp.max(x1), jnp.nan),
+        result=where_result(converged, RESULTS.successful, code),
+        stability=Stability(
+            floquet=jnp.where(converged, mult, jnp.nan),
+            max_floquet=maxf,
+            stable=converged & (maxf < 1.0),
+            monodromy=jnp.where(converged, Phi, jnp.nan),
+        ),
+        stats=SolverStats(
+            iterations=it, newton_step=dn, state0=jnp.where(converged, state0, jnp.nan)
+        ),
+    )
