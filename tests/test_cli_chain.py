@@ -163,7 +163,7 @@ def test_output_permissions(tmp_path):
 
 
 def test_output_paths_refused_before_work(tmp_path, capsys, monkeypatch):
-    import qcar_jax.cli._cmd_simulate as sim_cmd
+    import qcar_jax.cli._run_simulate as sim_cmd
 
     def boom(*a, **k):
         raise AssertionError("computed before checking the output path")

@@ -12,7 +12,16 @@ import optax
 import optimistix as optx
 import pytest
 
-from qcar_jax import Chirp, QcarInputError, fit, fit_fleet, make_log, simulate, synthetic_log
+from qcar_jax import (
+    ISO8608,
+    Chirp,
+    QcarInputError,
+    fit,
+    fit_fleet,
+    make_log,
+    simulate,
+    synthetic_log,
+)
 from qcar_jax.identify._problem import build_problem, log_residuals, residuals
 from qcar_jax.identify._problem import residuals_and_jacobian as _res_jac
 from qcar_jax.identify._uncertainty import z_products as _z_products
@@ -78,6 +87,62 @@ def test_noise_free_recovery_from_30pc_off(passenger, clean):
     res = fit(passenger, log, init=_start(passenger))
     est = np.array([res.params[n] for n in NAMES])
     np.testing.assert_allclose(est, _truth(passenger), rtol=2e-6)
+    _assert_truth_within_three_stderr(res, passenger, needs_model_error=True)
+
+
+def _assert_truth_within_three_stderr(res, car, *, needs_model_error):
+    """|estimate - truth| < 3 reported stderr for every parameter; with
+    ``needs_model_error`` also > 3 stderr without the model-error term for some
+    parameter (so the assertion tests that term)."""
+    est = np.array([res.params[n] for n in NAMES])
+    se = np.array([res.stderr[n] for n in NAMES])
+    se_model = np.array([res.stderr_model[n] for n in NAMES])
+    err = np.abs(est - _truth(car))
+    assert np.all(err < 3 * se), err / se
+    if needs_model_error:
+        assert np.max(err / np.sqrt(se**2 - se_model**2)) > 3
+
+
+def _moving_start_log(car, noise, seed=0):
+    """A random-road log (ISO 8608 class C at 10 m/s, 400 Hz) cut 1 s into the run:
+    it starts moving, not at rest."""
+    t = np.arange(1601) * 2.5e-3
+    road = ISO8608.make("C", 10.0, seed)
+    _, tr = synthetic_log(car, road, t, channels=CH, noise=0.0)
+    rng = np.random.default_rng(seed)
+    cut = slice(400, None)
+    noisy = lambda c: tr[c][cut] + noise * np.std(tr[c]) * rng.standard_normal(1201)
+    return make_log(t[cut], noisy("z"), {c: noisy(c) for c in CH})
+
+
+@pytest.mark.slow
+def test_moving_start_fits_initial_state_by_default(passenger):
+    """A random-road log that does not start at rest, fitted with the defaults from
+    a 30 % wrong start: the initial state is detected and fitted (with a warning),
+    and the truth lies within 3 reported stderr, noise-free (where the model's
+    own error dominates) and with 1 % noise; never fitting it is biased."""
+    clean = _moving_start_log(passenger, 0.0)
+    res = fit(passenger, clean, init=_start(passenger))
+    assert "initial_state" in res.nuisance["log0"]
+    assert any("does not start at rest" in w for w in res.warnings)
+    _assert_truth_within_three_stderr(res, passenger, needs_model_error=True)
+    noisy = _moving_start_log(passenger, 0.01, seed=1)
+    res = fit(passenger, noisy, init=_start(passenger))
+    assert "initial_state" in res.nuisance["log0"]
+    _assert_truth_within_three_stderr(res, passenger, needs_model_error=False)
+    rest = fit(passenger, noisy, init=_start(passenger), fit_initial_state=False)
+    err = np.array([abs(rest.params[n] - getattr(passenger, n)) / rest.stderr[n] for n in NAMES])
+    assert err.max() > 3, err
+
+
+def test_noisy_log_stderr_unchanged_by_model_error(passenger, clean):
+    """1 % noise: the model-error term adds at most 2 % to any standard error, and
+    a log that starts at rest keeps the initial state at rest (no warning)."""
+    res = fit(passenger, _noisy(clean, 4), init=_start(passenger))
+    se = np.array([res.stderr[n] for n in NAMES])
+    se_model = np.array([res.stderr_model[n] for n in NAMES])
+    assert np.all(se / np.sqrt(se**2 - se_model**2) < 1.02), se_model / se
+    assert not res.nuisance and not res.warnings
 
 
 @pytest.mark.slow

@@ -227,3 +227,21 @@ def test_escaping_start_via_cli(logs, capsys, passenger):
 def test_bad_options(logs, capsys, argv, match):
     rc, out, err = _run(capsys, "fit", logs / "u.csv", *argv)
     assert rc == 2 and err.startswith("error: ") and match in err, err
+
+
+@pytest.mark.parametrize(
+    ("flags", "expected"),
+    [((), "auto"), (("--fit-initial-state",), "yes"), (("--no-fit-initial-state",), "no")],
+)
+def test_initial_state_options_reach_fit(logs, capsys, monkeypatch, flags, expected):
+    import qcar_jax.identify._fit as F
+
+    seen = {}
+
+    def spy(*a, **k):
+        seen["fis"] = k["fit_initial_state"]
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(F, "fit", spy)
+    rc, _, _ = _run(capsys, "fit", logs / "u.csv", *flags)
+    assert rc == 130 and seen["fis"] == expected

@@ -22,8 +22,10 @@ def run_ok(tmp_path_factory):
     rc = main([
         "tune", "--road", ROAD, "--objective", "weighted:0.6", "--max-travel", "0.011",
         "--pareto", "5", "--validate-t1", "65", "--out", str(out), "--plot", str(png),
-        "--quiet",
+        "--quiet", "--max-static-sag", "none",
     ])  # fmt: skip
+    # without the sag limit: with it this case is one design from weight 0.6 on (the
+    # travel and sag limits active), and the front checks below need it to move
     return rc, out, png
 
 
@@ -33,6 +35,7 @@ def test_tune_json_contract(run_ok):
     d = json.loads(out.read_text())
     for k in ("initial", "optimum", "constraints", "validated", "pareto"):
         assert k in d
+    assert "static_sag" not in d["constraints"]  # --max-static-sag none
     for part in (d["initial"], d["optimum"]):
         assert set(part["params"]) == {"m1", "m2", "k1", "k2", "c2", "mu1", "g"}
         assert list(part["metrics"]) == list(METRIC_NAMES)
@@ -56,7 +59,7 @@ def test_tune_cli_matches_library(run_ok):
     from qcar_jax.model._roads import parse_road
 
     sp = RoadSpectrum.from_road(parse_road(ROAD))
-    res = tune(car, sp, objective="weighted:0.6", max_travel=0.011)
+    res = tune(car, sp, objective="weighted:0.6", max_travel=0.011, max_static_sag=None)
     assert d["optimum"]["params"]["k2"] == pytest.approx(float(res.values[0]), rel=1e-9)
     assert d["optimum"]["params"]["c2"] == pytest.approx(float(res.values[1]), rel=1e-9)
     # the 0.6-weight tuning lies between the Pareto points of weights 0.5 and 0.75
@@ -92,6 +95,7 @@ def test_tune_validation_by_simulation(run_ok):
         (["--max-travel", "-1"], "must be positive"),
         (["--pareto", "1"], "--pareto 1"),
         (["--mu1", "1e9"], "no static equilibrium"),
+        (["--max-static-sag", "0"], "limit on static_sag = 0 must be positive"),
     ],
 )
 def test_tune_bad_input(argv, needle, capsys, tmp_path):
@@ -116,3 +120,39 @@ def test_tune_to_stdout(capsys):
     assert d["validated"] is None and d["pareto"] == []
     assert d["optimum"]["params"]["k2"] == 20000.0
     assert np.isfinite(d["optimum"]["params"]["c2"])
+
+
+def test_tune_readme_case_static_sag(capsys):
+    """The README command: the default static sag limit (0.25 m) is in force and active,
+    under `constraints`, and the optimum sits on no bound (no warning)."""
+    rc = main([
+        "tune", "--road", "iso8608:class=C,speed=20", "--objective", "comfort",
+        "--max-travel", "0.02", "--validate-t1", "0", "--quiet", "--out", "-",
+    ])  # fmt: skip
+    cap = capsys.readouterr()
+    assert rc == 0
+    d = json.loads(cap.out)
+    c = d["constraints"]["static_sag"]
+    assert c["limit"] == 0.25 and c["satisfied"] is True and c["multiplier"] > 0
+    p = d["optimum"]["params"]
+    assert p["m2"] * p["g"] / p["k2"] == pytest.approx(0.25, rel=1e-9)
+    assert c["value"] == pytest.approx(0.25, rel=1e-9)
+    assert all(b["active"] is None for b in d["bounds"].values())
+    assert d["warnings"] == [] and "warning" not in cap.err
+    assert d["pareto_collapse"] == []
+
+
+def test_tune_warns_on_a_bound(capsys):
+    """mu1 tuned with c2 runs to its default upper bound: a warning in the JSON and on
+    standard error names mu1 and the bound."""
+    rc = main([
+        "tune", "--road", "iso8608:class=D,speed=20", "--objective", "weighted:0.5",
+        "--tune", "c2,mu1", "--validate-t1", "0", "--quiet", "--out", "-",
+    ])  # fmt: skip
+    cap = capsys.readouterr()
+    assert rc == 0
+    d = json.loads(cap.out)
+    assert d["bounds"]["mu1"]["active"] == "hi"
+    warns = [w for w in d["warnings"] if "mu1 = " in w]
+    assert len(warns) == 1 and "default upper bound" in warns[0]
+    assert f"warning: {warns[0]}" in cap.err

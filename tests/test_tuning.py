@@ -15,7 +15,10 @@ from qcar_jax._errors import QcarInputError
 from qcar_jax.ride._metrics import road_metrics
 from qcar_jax.ride._spectral import RoadSpectrum
 from qcar_jax.ride._tuning import (
+    DEFAULT_MAX_STATIC_SAG,
+    bound_warnings,
     make_problem,
+    pareto_collapse,
     pareto_front,
     parse_objective,
     sensitivities,
@@ -24,6 +27,10 @@ from qcar_jax.ride._tuning import (
 
 SPEC_D = dict(road_class="D", speed=20.0)
 TRAVEL = 0.02  # active for the weighted:0.5 optimum on class D
+# These class-D cases check the solver against brute force and finite differences on
+# the problem without the static sag limit (it would bind there: k2 below 11772 N/m);
+# the limit has its own tests below.
+NO_SAG = dict(max_static_sag=None)
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +46,9 @@ def scales(passenger, road_d):
 
 @pytest.fixture(scope="module")
 def weighted(passenger, road_d, scales):
-    return tune(passenger, road_d, objective="weighted:0.5", max_travel=TRAVEL, scales=scales)
+    return tune(
+        passenger, road_d, objective="weighted:0.5", max_travel=TRAVEL, scales=scales, **NO_SAG
+    )
 
 
 def test_white_noise_comfort_optimal_damping(road_d):
@@ -143,7 +152,7 @@ def test_tuned_design_beats_brute_force_grid(passenger, road_d, scales, weighted
 def test_implicit_sensitivities_match_reoptimisation(passenger, road_d, scales, weighted):
     """d(k2*, c2*)/d(m2, k1, mu1) by the implicit function theorem on the KKT system
     vs central differences of full re-optimisations (same normalisation)."""
-    problem = make_problem(passenger, road_d, max_travel=TRAVEL, scales=scales)
+    problem = make_problem(passenger, road_d, max_travel=TRAVEL, scales=scales, **NO_SAG)
     sens = sensitivities(weighted, problem, wrt=("m2", "k1", "mu1"))
     for name, rel in (("m2", 1e-4), ("k1", 1e-4), ("mu1", 1e-3)):
         x = float(getattr(passenger, name))
@@ -156,6 +165,7 @@ def test_implicit_sensitivities_match_reoptimisation(passenger, road_d, scales, 
                     objective="weighted:0.5",
                     max_travel=TRAVEL,
                     scales=scales,
+                    **NO_SAG,
                 ).values
             )
             for s in (1, -1)
@@ -170,7 +180,7 @@ def test_pareto_front_one_vmapped_call(passenger, road_d, scales, weighted):
     improving and road holding worsening with the comfort weight, and the w = 0.5
     point equal to the separate tune."""
     w = np.linspace(0.0, 1.0, 9)
-    front = pareto_front(passenger, road_d, w, max_travel=TRAVEL, scales=scales)
+    front = pareto_front(passenger, road_d, w, max_travel=TRAVEL, scales=scales, **NO_SAG)
     assert front.values.shape == (9, 2)
     assert bool(np.all(front.converged)) and bool(np.all(front.satisfied))
     c = np.asarray(front.metrics.rms_a2_wk)
@@ -184,7 +194,7 @@ def test_new_values_do_not_recompile(passenger, road_d, scales, weighted, caplog
     car = passenger.replace(m2=320.0, mu1=8e5)
     with jax.log_compiles(True), caplog.at_level(logging.WARNING):
         caplog.clear()
-        tune(car, road_d, objective="weighted:0.3", max_travel=0.021, scales=scales)
+        tune(car, road_d, objective="weighted:0.3", max_travel=0.021, scales=scales, **NO_SAG)
     assert not [r for r in caplog.records if "_solve" in r.getMessage()]
 
 
@@ -201,10 +211,18 @@ def test_tune_including_mu1(passenger, road_d):
 @pytest.mark.slow
 def test_tension_constraint_is_met(passenger, road_d, scales):
     """With a tension-fraction limit that binds, the optimum meets it exactly."""
-    free = tune(passenger, road_d, objective="weighted:0.8", max_travel=0.03, scales=scales)
+    free = tune(
+        passenger, road_d, objective="weighted:0.8", max_travel=0.03, scales=scales, **NO_SAG
+    )
     lim = 0.8 * float(free.metrics.tension_fraction)
     res = tune(
-        passenger, road_d, objective="weighted:0.8", max_travel=0.03, max_tension=lim, scales=scales
+        passenger,
+        road_d,
+        objective="weighted:0.8",
+        max_travel=0.03,
+        max_tension=lim,
+        scales=scales,
+        **NO_SAG,
     )
     assert bool(res.converged)
     i = res.constraint_names.index("tension_fraction")
@@ -232,3 +250,71 @@ def test_bad_inputs(passenger, road_d):
         parse_objective("speed")
     with pytest.raises(QcarInputError, match=r"infeasible constraint\(s\): rms_travel <= 0.005"):
         tune(passenger, road_d, objective="weighted:0.5", max_travel=0.005)
+
+
+# --- issue 10: static sag limit, bound warnings, collapsed Pareto fronts -------------
+
+README_TRAVEL = 0.02  # the README's `qcar tune --road iso8608:class=C,speed=20 --max-travel 0.02`
+
+
+@pytest.fixture(scope="module")
+def road_c():
+    return RoadSpectrum.iso8608("C", 20.0)
+
+
+def test_default_static_sag_limit_binds_on_the_readme_case(passenger, road_c):
+    """Comfort on class C with rms_travel <= 0.02: without a sag limit k2 runs to its
+    lower bound (0.74 m of sag); with the default limit the optimum sits on it,
+    m2 g / k2 = 0.25 m, with a positive multiplier that balances the objective gradient
+    (KKT stationarity from autodiff of the problem), and on no bound."""
+    res = tune(passenger, road_c, objective="comfort", max_travel=README_TRAVEL)
+    problem = make_problem(passenger, road_c, max_travel=README_TRAVEL)
+    assert DEFAULT_MAX_STATIC_SAG == 0.25
+    assert res.constraint_names == ("rms_travel", "static_sag")
+    assert bool(res.converged) and bool(np.all(res.satisfied))
+    k2 = float(res.values[0])
+    sag = float(passenger.m2 * passenger.g) / k2
+    assert sag == pytest.approx(DEFAULT_MAX_STATIC_SAG, rel=1e-9)
+    assert float(res.constraint_values[1]) == pytest.approx(sag, rel=1e-12)
+    lam = np.asarray(res.multipliers)
+    assert bool(res.active[1]) and lam[1] > 1e-3
+    u, w = res.u, 1.0
+    gJ = np.asarray(jax.grad(lambda v: problem.parts(v, w)[0])(u))
+    Jg = np.asarray(jax.jacfwd(lambda v: problem.parts(v, w)[1])(u))
+    np.testing.assert_allclose(gJ + Jg.T @ lam, 0.0, atol=1e-9 * np.abs(gJ).max())
+    assert np.abs(gJ).max() > 1e-2  # the gradient is not zero: the constraints hold it
+    assert bound_warnings(res, problem) == []
+    free = make_problem(passenger, road_c, max_travel=README_TRAVEL, max_static_sag=None)
+    assert free.constraint_names == ("rms_travel",)
+
+
+def test_bound_warning_only_on_a_bound(passenger, road_d, weighted):
+    """An interior optimum (weighted:0.5, class D) gives no bound warning; mu1 tuned
+    with c2 runs to its upper bound, and the warning names mu1, that bound and why."""
+    problem = make_problem(passenger, road_d, max_travel=TRAVEL, **NO_SAG)
+    assert not np.any(np.asarray(weighted.active)[len(weighted.constraint_names) :])
+    assert bound_warnings(weighted, problem) == []
+    res = tune(passenger, road_d, objective="weighted:0.5", tune=("c2", "mu1"))
+    warns = bound_warnings(res, make_problem(passenger, road_d, tune=("c2", "mu1")))
+    assert len(warns) == 1
+    assert "mu1 = " in warns[0] and "default upper bound" in warns[0]
+    assert "static equilibrium" in warns[0] and "would still improve" in warns[0]
+
+
+def test_readme_pareto_points_distinct_or_collapse_reported(passenger, road_c):
+    """On the README case the comfort end of the front is one design (rms_travel and
+    static_sag both active: a vertex). Every pair of consecutive points is either a
+    distinct design or inside a reported collapsed run, and that run is reported."""
+    w = np.linspace(0.2, 1.0, 9)
+    front = pareto_front(passenger, road_c, w, max_travel=README_TRAVEL)
+    problem = make_problem(passenger, road_c, max_travel=README_TRAVEL)
+    assert bool(np.all(front.converged)) and bool(np.all(front.satisfied))
+    runs = pareto_collapse(front, problem)
+    inside = {i for r in runs for i in range(r["first"], r["last"])}
+    rel = np.max(np.abs(np.diff(np.log(np.asarray(front.values)), axis=0)), axis=1)
+    for i, d in enumerate(rel):
+        assert (d < 1e-6) == (i in inside), (i, d)
+    assert runs, "the comfort end collapses on this case"
+    last = runs[-1]
+    assert last["last"] == len(w) - 1 and last["weights"][1] == 1.0
+    assert set(last["active"]) == {"rms_travel", "static_sag"} and last["vertex"]

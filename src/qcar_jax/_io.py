@@ -145,11 +145,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         sys.stdout.flush()
         return
     p = Path(path)
-    if p.is_dir():
-        raise QcarInputError(f"output {str(p)!r} is a folder; give a file name")
-    d = p.parent if str(p.parent) else Path(".")
-    if not d.is_dir():
-        raise QcarInputError(f"output folder {str(d)!r} does not exist")
+    d = output_folder(p, f"output {str(p)!r}")
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=d)
     except OSError as e:
@@ -167,6 +163,29 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         except OSError:
             pass
         raise
+
+
+def output_folder(path: str | Path, what: str) -> Path:
+    """The folder a file ``path`` will be written in; `QcarInputError` ("``what`` is a
+    folder" / "``what``: output folder ... does not exist") if ``path`` is a folder or its
+    folder is missing."""
+    p = Path(path)
+    if p.is_dir():
+        raise QcarInputError(f"{what} is a folder; give a file name")
+    d = p.parent if str(p.parent) else Path(".")
+    if not d.is_dir():
+        raise QcarInputError(f"{what}: output folder {str(d)!r} does not exist")
+    return d
+
+
+def probe_writable(folder: Path, what: str) -> None:
+    """`QcarInputError` ("``what`` is not writable: reason") unless a file can be made in
+    ``folder`` (tried: permission bits do not tell, e.g. for root or on /proc)."""
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as e:
+        raise QcarInputError(f"{what} is not writable: {e.strerror}") from None
 
 
 def current_umask() -> int:

@@ -14,14 +14,9 @@ from ..identify._logs import CHANNELS, read_log
 from ..identify._problem import FIT_NAMES, parse_fit_names
 from ..identify._stepped_sine import fit_stepped_sine, read_stepped_sine
 from ..report import fit_document, fleet_document, plot_fit
-from ._common import (
-    add_output_args,
-    add_vehicle_args,
-    check_output_path,
-    road_from_args,
-    vehicle_from_args,
-    warn,
-)
+from ._common import add_output_args, add_vehicle_args, warn
+from ._inputs import road_from_args, vehicle_from_args
+from ._outputs import check_output_path
 
 FIT_DEFAULT = "k1,k2,c2,mu1"
 
@@ -120,8 +115,19 @@ def _add_model_options(p) -> None:
     """Unknowns besides the parameters, vehicles, the model integration."""
     p.add_argument(
         "--fit-initial-state",
-        action="store_true",
-        help="also fit each log's initial state (default: at rest in equilibrium)",
+        dest="fit_initial_state",
+        action="store_const",
+        const="yes",
+        default="auto",
+        help="always fit each log's initial state (default: fitted when a test shows that "
+        "the log does not start at rest in equilibrium, with a warning; see docs/fitting.md)",
+    )
+    p.add_argument(
+        "--no-fit-initial-state",
+        dest="fit_initial_state",
+        action="store_const",
+        const="no",
+        help="never fit the initial state: every log starts at rest in equilibrium",
     )
     p.add_argument(
         "--fit-offsets", action="store_true", help="also fit a constant offset per log and channel"
@@ -366,7 +372,7 @@ def _run_fleet(args, car, logs, fit_names, init, road) -> dict:
         init=init,
         steps=args.steps or 100,
         roads=[[road] * len(groups[n]) for n in names] if road is not None else None,
-        fit_initial_state=args.fit_initial_state,
+        fit_initial_state=args.fit_initial_state == "yes",
         fit_offsets=args.fit_offsets,
         substeps=args.substeps,
         z_noise=not args.no_z_noise,

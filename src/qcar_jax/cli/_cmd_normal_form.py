@@ -1,10 +1,11 @@
-"""`qcar normal-form`: the modal form of the vehicle as JSON."""
+"""`qcar normal-form`: the modal form of the vehicle as JSON.
+
+Options only: this module imports no JAX (``qcar normal-form --help`` answers at once);
+the work is in `_run_normal_form`."""
 
 from __future__ import annotations
 
-from .._io import write_json
-from ..report import normal_form_dict
-from ._common import add_output_args, add_vehicle_args, vehicle_from_args
+from ._common import add_output_args, add_vehicle_args, deferred
 
 
 def register(sub) -> None:
@@ -27,9 +28,4 @@ def register(sub) -> None:
     )
     add_vehicle_args(p)
     add_output_args(p)
-    p.set_defaults(func=run)
-
-
-def run(args) -> None:
-    car = vehicle_from_args(args)
-    write_json(args.out, normal_form_dict(car, args.about))
+    p.set_defaults(func=deferred("_run_normal_form"))

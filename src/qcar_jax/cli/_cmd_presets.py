@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from .._io import atomic_write_text
-from ..model._car import PARAM_NAMES, preset_table
+from ..model._presets import PARAM_NAMES, preset_table
 from ._common import add_output_args
 
 

@@ -1,18 +1,17 @@
-"""Shared CLI machinery: error handling, vehicle options, float64 and the JAX cache."""
+"""Shared CLI machinery: the parser class, option groups, output-path checks, error handling,
+float64 and the JAX cache. Imports no JAX (JAX is imported by `setup_jax` and the runners)."""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import re
 import sys
-import tempfile
 import traceback
 from pathlib import Path
 
 from .._errors import QcarInputError
-from ..model._car import QuarterCar, validate
-from ..model._roads import parse_road
 
 # A negative number in any float notation (-1, -1.5, -.5, -1e6, -1.5E+3, -inf): argparse's own
 # matcher knows only -1 and -1.5, so it took `--mu1 -1e6` for an option.
@@ -42,6 +41,17 @@ class QcarArgumentParser(argparse.ArgumentParser):
     def error(self, message):  # noqa: D401
         sys.stderr.write(f"error: {message} (see {self.prog} --help)\n")
         raise SystemExit(2)
+
+
+def deferred(module: str):
+    """``func(args)`` for ``set_defaults``: imports ``qcar_jax.cli.<module>`` and calls its
+    ``run(args)`` only when the command runs, so that building the parser (``--help``)
+    imports no JAX."""
+
+    def func(args):
+        return importlib.import_module(f"{__package__}.{module}").run(args)
+
+    return func
 
 
 def setup_jax() -> None:
@@ -145,66 +155,6 @@ def add_output_args(p: argparse.ArgumentParser, default_out: str = "-") -> None:
         help=f"output file, written atomically ('-' = stdout; default {default_out})",
     )
     p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
-
-
-def vehicle_from_args(args):
-    """The validated `QuarterCar` described by the vehicle options."""
-    if args.preset is not None and args.params is not None:
-        raise QcarInputError("give either --preset or --params, not both")
-    if args.params is not None:
-        car = QuarterCar.from_json(args.params)
-    else:
-        car = QuarterCar.preset(args.preset or "passenger")
-    over = {
-        k: getattr(args, k)
-        for k in ("m1", "m2", "k1", "k2", "c2", "mu1", "g")
-        if getattr(args, k, None) is not None
-    }
-    if over:
-        car = car.replace(**over)
-    return validate(car)
-
-
-def road_from_args(args, *, required: bool = True):
-    spec = getattr(args, "road", None)
-    if spec is None:
-        if required:
-            raise QcarInputError("--road SPEC is required (e.g. harmonic:z0=0.01,omega=30)")
-        return None
-    return parse_road(spec)
-
-
-def check_output_path(path: str | None, option: str = "--out") -> None:
-    """Fail early (before any computation) unless ``path`` can be written as a file: its
-    folder exists and is writable, and ``path`` is not itself a folder. ``option`` (e.g.
-    ``--plot``) names the option in the message. ``None`` and ``-`` (stdout) pass."""
-    if path in (None, "-"):
-        return
-    p = Path(path)
-    if p.is_dir():
-        raise QcarInputError(f"{option} {path!r} is a folder; give a file name")
-    d = p.parent if str(p.parent) else Path(".")
-    if not d.is_dir():
-        raise QcarInputError(f"{option} {path!r}: output folder {str(d)!r} does not exist")
-    probe_writable(d, f"{option} {path!r}: output folder {str(d)!r}")
-
-
-def probe_writable(folder: Path, what: str) -> None:
-    """`QcarInputError` ("``what`` is not writable: reason") unless a file can be made in
-    ``folder`` (tried: permission bits do not tell, e.g. for root or on /proc)."""
-    try:
-        with tempfile.TemporaryFile(dir=folder):
-            pass
-    except OSError as e:
-        raise QcarInputError(f"{what} is not writable: {e.strerror}") from None
-
-
-def check_output_dir(path: str, option: str = "--out-dir") -> None:
-    """Fail early unless ``path`` is an existing, writable folder."""
-    d = Path(path)
-    if not d.is_dir():
-        raise QcarInputError(f"{option} {path!r} does not exist or is not a folder")
-    probe_writable(d, f"{option} {path!r}")
 
 
 def warn(msg: str) -> None:

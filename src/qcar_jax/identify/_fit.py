@@ -23,7 +23,8 @@ from collections.abc import Callable, Mapping, Sequence
 import jax.numpy as jnp
 import numpy as np
 
-from .._errors import QcarInputError, warn_if_float32
+from .._checks import warn_if_float32
+from .._errors import QcarInputError
 from ..model._car import QuarterCar
 from ._checkpoint import load_checkpoint, save_checkpoint
 from ._logs import Log, check_same_vehicle
@@ -206,6 +207,80 @@ def _optimize(solver: _Solver, prob, u0, ckpt, continuation, z_noise, warnings):
     return u, r, J, unc, converged, total_it
 
 
+INITIAL_STATE_CHOICES = (True, False, "auto")
+
+
+def _check_initial_state(v):
+    """``fit_initial_state`` as True, False or "auto" (also "yes"/"no")."""
+    v = {"yes": True, "no": False}.get(v, v) if isinstance(v, str) else v
+    if v not in INITIAL_STATE_CHOICES:
+        raise QcarInputError(f"fit_initial_state = {v!r}: use True, False or 'auto'")
+    return v
+
+
+def with_initial_state(prob: Problem, u):
+    """The problem with each log's initial state fitted too, and ``u`` extended
+    with zero initial-state offsets (the same model point)."""
+    if prob.fit_initial_state:
+        return prob, np.asarray(u)
+    big = replace(prob, fit_initial_state=True)
+    parts, i = [np.asarray(u)[: prob.n_params]], prob.n_params
+    for lg in prob.logs:
+        parts.append(np.zeros(4))
+        c = len(lg.channels) * prob.fit_offsets
+        parts.append(np.asarray(u)[i : i + c])
+        i += c
+    return big, np.concatenate(parts)
+
+
+INITIAL_STATE_SHIFT = 0.5
+"""``fit_initial_state="auto"`` fits the initial states when freeing them moves
+some parameter by more than this many standard errors."""
+
+
+def initial_state_shift(prob: Problem, u, cov_u):
+    """How far freeing the initial states would move the fitted parameters, at the
+    fit ``u`` of ``prob`` (initial states not fitted, covariance ``cov_u`` of u).
+
+    With r, J the residuals and Jacobian of the problem that also fits the
+    initial states, at the same point (zero offsets), the Gauss-Newton step
+    -(J^T J)^-1 J^T r is the first-order move; returned: the largest
+    |move of a parameter| / its standard error (0 if not finite), the problem
+    with initial states and u there. (A significance test would also flag the
+    start's small offset due to the noise of z(t0), which moves nothing.)"""
+    big, ub = with_initial_state(prob, u)
+    r, J = evaluate(ub, big)
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+        return 0.0, big, ub
+    d = np.sqrt(np.maximum(np.sum(J**2, axis=0), 1e-300))  # unit columns
+    step = -np.linalg.lstsq(J / d, r, rcond=None)[0] / d
+    P = prob.n_params
+    se = np.sqrt(np.maximum(np.diag(cov_u)[:P], 1e-300))
+    return float(np.max(np.abs(step[:P]) / se)), big, ub
+
+
+def _auto_initial_state(solver, prob, fitted, z_noise, warnings):
+    """``fitted`` = (u, r, J, unc, converged, iterations) of ``prob`` (initial
+    state not fitted); if it converged and freeing the initial states would move a parameter by
+    more than `INITIAL_STATE_SHIFT` standard errors (`initial_state_shift`), the
+    fit again from there with them fitted, and a warning. Returns (problem, fitted)."""
+    u, *_, unc, converged, its = fitted
+    if not converged:  # the move from an unconverged point means nothing
+        return prob, fitted
+    shift, big, ub = initial_state_shift(prob, u, unc["cov_u"])
+    if not shift > INITIAL_STATE_SHIFT:
+        return prob, fitted
+    u2, it2, conv2 = solver.run(big, ub, its, len(CONTINUATION))
+    r2, J2 = evaluate(u2, big)
+    unc2 = fit_uncertainty(u2, big, z_noise=z_noise, rj=(r2, J2))
+    warnings.append(
+        "the log does not start at rest in static equilibrium (fitting its initial state "
+        f"moves the parameters by up to {shift:.3g} standard errors): its initial state was "
+        "fitted as well (fit_initial_state='auto'; True always fits it, False never)"
+    )
+    return big, (u2, r2, J2, unc2, conv2, its + it2)
+
+
 def _final_warnings(r, loss, unc, converged, steps, warnings) -> None:
     if not np.all(np.isfinite(r)):
         warnings.append(
@@ -252,7 +327,7 @@ def fit(
     optimizer="lm",
     steps: int | None = None,
     roads=None,
-    fit_initial_state: bool = False,
+    fit_initial_state: bool | str = "auto",
     fit_offsets: bool = False,
     substeps: int | None = None,
     integrator: str = "rk4",
@@ -281,8 +356,10 @@ def fit(
         steps: iteration limit (default 100 for LM/optimistix, 2000 for optax).
         roads: per log, a known analytic `Road` instead of the spline of z (None: z).
         fit_initial_state: also fit each log's initial state (4 values) as an offset
-            from rest in static equilibrium; fit_offsets: also a constant offset per
-            log and channel.
+            from rest in static equilibrium: True, False, or ``"auto"`` (default:
+            fitted when freeing it would move a parameter by more than 0.5 standard
+            errors, `initial_state_shift`, with a warning); fit_offsets: also a constant
+            offset per log and channel.
         substeps: RK4 steps per sample interval (default `auto_substeps`);
             integrator: ``"rk4"`` (lean scan, default) or ``"diffrax"``.
         continuation: fit growing prefixes of the logs (1/8, 1/4, 1/2) before the
@@ -302,9 +379,10 @@ def fit(
     escapes the tire's potential well even after retrying from a smaller mu1.
     """
     t_start = time.perf_counter()
+    fis = _check_initial_state(fit_initial_state)
     options = dict(
         roads=roads,
-        fit_initial_state=fit_initial_state,
+        fit_initial_state=fis is True,
         fit_offsets=fit_offsets,
         substeps=substeps,
         integrator=integrator,
@@ -315,7 +393,10 @@ def fit(
     name = optimizer_name(optimizer)
     steps = _check_steps(steps, optimizer)
     solver = _Solver(optimizer, steps, xtol, ftol, callback, checkpoint, prob.fit, logs)
-    u, r, J, unc, conv, its = _optimize(solver, prob, u0, ckpt, continuation, z_noise, warnings)
+    fitted = _optimize(solver, prob, u0, ckpt, continuation, z_noise, warnings)
+    if fis == "auto":
+        prob, fitted = _auto_initial_state(solver, prob, fitted, z_noise, warnings)
+    u, r, J, unc, conv, its = fitted
     u, r, J, unc, bias = apply_bias_correction(
         u, prob, r, J, unc, bias_correction and z_noise, warnings
     )

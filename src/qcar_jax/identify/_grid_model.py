@@ -27,13 +27,50 @@ from ..model._spline import evaluate, natural_spline_second_derivatives, values_
 
 INTEGRATORS = ("rk4", "diffrax")
 
+GROUNDS = ("spline", "local6")
+"""How the model reads the sampled z between samples: ``"spline"`` (the natural
+cubic spline, the fit's model) or ``"local6"`` (local degree-5 polynomials
+through 6 neighbouring samples, O(h^6) inside the log and at its ends: the
+reference that estimates the spline's interpolation error, `local_poly_weights`)."""
 
-def stage_inputs(t, z, n_valid, road: Road | None, substeps: int):
+LOCAL_POINTS = 6
+
+
+def local_poly_weights(t, n_valid, i0, targets, derivative: bool = False):
+    """Weights (M, T, 6) and sample indices (M, 6) of the local degree-5 polynomial
+    through the 6 samples starting at ``clip(i0 - 2, 0, n_valid - 6)`` (M,) at the
+    times ``targets`` (M, T) [s]: its value there (or, ``derivative``, its time
+    derivative [1/s]) is ``sum(w * z[idx][:, None, :], -1)``. Solved in local
+    scaled times (a 6x6 Vandermonde system per stencil)."""
+    n = LOCAL_POINTS
+    j0 = jnp.clip(i0 - 2, 0, jnp.maximum(n_valid - n, 0))
+    idx = j0[:, None] + jnp.arange(n)
+    tc = t[idx]  # (M, 6)
+    mid, half = 0.5 * (tc[:, :1] + tc[:, -1:]), 0.5 * (tc[:, -1:] - tc[:, :1])
+    x = (tc - mid) / half  # in [-1, 1]
+    V = x[:, :, None] ** jnp.arange(n)  # (M, 6 points, 6 powers)
+    s = (targets - mid) / half  # (M, T)
+    p = jnp.arange(n)
+    if derivative:
+        rhs = p * s[..., None] ** jnp.maximum(p - 1, 0) / half[:, :, None]
+    else:
+        rhs = s[..., None] ** p  # (M, T, 6 powers)
+    # w V = rhs  <=>  V^T w^T = rhs^T
+    w = jnp.linalg.solve(jnp.swapaxes(V, 1, 2)[:, None], rhs[..., None])[..., 0]
+    return w, idx
+
+
+def stage_inputs(t, z, n_valid, road: Road | None, substeps: int, ground: str = "spline"):
     """Ground height at every RK4 stage time: (N-1, 2 substeps + 1) array, row i
     at t_i + h_i k / (2 substeps), k = 0..2 substeps; and z at the samples (N,).
-    From the spline through the measured z (``road=None``) or from ``road``."""
+    From the spline through the measured z (``road=None``; or the ``ground`` of
+    `GROUNDS`) or from ``road``."""
     K = 2 * substeps
     b = jnp.arange(K + 1) / K
+    if road is None and ground == "local6":
+        i = jnp.arange(t.shape[0] - 1)
+        w, idx = local_poly_weights(t, n_valid, i, t[:-1, None] + jnp.diff(t)[:, None] * b)
+        return jnp.sum(w * z[idx][:, None, :], axis=-1), z
     if road is None:
         m = natural_spline_second_derivatives(t, z, n_valid)
         return values_at_fractions(t, z, m, b), z
@@ -43,9 +80,14 @@ def stage_inputs(t, z, n_valid, road: Road | None, substeps: int):
     return zst, jax.vmap(zr)(t)
 
 
-def ground_velocity(t, z, n_valid, road: Road | None):
+def ground_velocity(t, z, n_valid, road: Road | None, ground: str = "spline"):
     """Ground velocity z' [m/s] at the sample times ``t`` (N,): of ``road``, or (``road``
-    None) of the natural spline through the measured z that drives the model."""
+    None) of the natural spline through the measured z that drives the model (or
+    of the ``ground`` of `GROUNDS`)."""
+    if road is None and ground == "local6":
+        i = jnp.arange(t.shape[0])
+        w, idx = local_poly_weights(t, n_valid, i - 1, t[:, None], derivative=True)
+        return jnp.sum(w[:, 0] * z[idx], axis=-1)
     if road is None:
         return evaluate(t, z, natural_spline_second_derivatives(t, z, n_valid), t)[1]
     return jax.vmap(lambda s: road(s)[1])(t)
@@ -108,13 +150,15 @@ def integrate_diffrax(car, y0, t, z, n_valid, road, substeps, *, solver=None, ad
     return sol.ys
 
 
-def simulate_on_grid(car: QuarterCar, dy0, t, z, n_valid, road, substeps: int, integrator: str):
+def simulate_on_grid(
+    car: QuarterCar, dy0, t, z, n_valid, road, substeps: int, integrator: str, ground="spline"
+):
     """States (N, 4) [m, m, m/s, m/s] at the sample times ``t`` (N,) and the ground
     height z (N,) [m] there, from rest in static equilibrium on z(t0) plus ``dy0``
     (4,). ``z``: the measured ground height (its spline drives the model when
     ``road`` is None; the first ``n_valid`` samples are real); ``integrator``
-    one of `INTEGRATORS`."""
-    zst, zs = stage_inputs(t, z, n_valid, road, substeps)
+    one of `INTEGRATORS`; ``ground`` one of `GROUNDS` (RK4 only)."""
+    zst, zs = stage_inputs(t, z, n_valid, road, substeps, ground)
     x1s, x2s, _ = car.static_equilibrium()
     y0 = jnp.stack([x1s + zs[0], x2s + zs[0], 0.0 * x1s, 0.0 * x1s]) + dy0
     if integrator == "diffrax":

@@ -48,7 +48,9 @@ class Problem(eqx.Module):
     ``n_valid``, ``cutoff`` per log (real samples; samples used, for
     continuation on log length); ``y0_ref`` per log (start of the
     initial-state offset, [m, m, m/s, m/s]); ``off_ref``, ``off_scale`` per log
-    (channel offsets' start and unit).
+    (channel offsets' start and unit); ``ground``: how the sampled z is read
+    between samples (`qcar_jax.identify._grid_model.GROUNDS`; "local6" only for
+    the reference model of `qcar_jax.identify._uncertainty.model_error`).
     """
 
     car: QuarterCar
@@ -64,6 +66,7 @@ class Problem(eqx.Module):
     fit_offsets: bool = eqx.field(static=True, default=False)
     substeps: int = eqx.field(static=True, default=1)
     integrator: str = eqx.field(static=True, default="rk4")
+    ground: str = eqx.field(static=True, default="spline")
 
     @property
     def fit(self) -> tuple[str, ...]:
@@ -132,7 +135,15 @@ def simulate_log(prob: Problem, car, dy0, k: int, *, z=None):
     lg = prob.logs[k]
     z = lg.z if z is None else z
     return simulate_on_grid(
-        car, dy0, lg.t, z, prob.n_valid[k], prob.roads[k], prob.substeps, prob.integrator
+        car,
+        dy0,
+        lg.t,
+        z,
+        prob.n_valid[k],
+        prob.roads[k],
+        prob.substeps,
+        prob.integrator,
+        prob.ground,
     )
 
 
@@ -144,7 +155,8 @@ def log_model(prob: Problem, u, k: int, *, z=None):
     lg = prob.logs[k]
     zdot = None  # the ground velocity, for v1 = xb1' - z' only
     if "v1" in lg.channels:
-        zdot = ground_velocity(lg.t, lg.z if z is None else z, prob.n_valid[k], prob.roads[k])
+        zk = lg.z if z is None else z
+        zdot = ground_velocity(lg.t, zk, prob.n_valid[k], prob.roads[k], prob.ground)
     ch = model_channels(car, ys[:, 0], ys[:, 1], ys[:, 2], ys[:, 3], zs, lg.channels, zdot=zdot)
     return ch + off, car.equilibrium_exists()
 
@@ -174,6 +186,7 @@ def residuals_and_jacobian(u, prob: Problem):
 
 
 residuals_and_jacobian_jit = eqx.filter_jit(residuals_and_jacobian)
+residuals_jit = eqx.filter_jit(residuals)
 log_model_jit = eqx.filter_jit(log_model)
 
 

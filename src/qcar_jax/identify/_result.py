@@ -26,7 +26,10 @@ class FitResult:
     noise levels used {log: {channel: sigma}}; ``substeps``, ``optimizer``;
     ``bias_correction``: {name: correction applied} for the errors-in-variables
     bias due to the noise of z (already included in ``params``; ``loss`` and
-    ``rms_residual`` are at the corrected parameters).
+    ``rms_residual`` are at the corrected parameters); ``stderr_model``: the
+    part of ``stderr`` due to the fit model's own error (RK4 discretisation and
+    the spline of the sampled z, `qcar_jax.identify._uncertainty.model_error_shift`:
+    an estimate of the shift it causes, added to the covariance in quadrature).
     """
 
     car: QuarterCar
@@ -49,6 +52,7 @@ class FitResult:
     u: np.ndarray = dataclasses.field(repr=False, default=None)
     problem: Problem = dataclasses.field(repr=False, default=None)
     bias_correction: dict = dataclasses.field(default_factory=dict)
+    stderr_model: dict = dataclasses.field(default_factory=dict)
 
     def to_json(self) -> dict:
         """The docs/formats.md JSON keys (plus ``stderr_cramer_rao``, ``nuisance``,
@@ -69,6 +73,7 @@ class FitResult:
             "noise": self.noise,
             "optimizer": self.optimizer,
             "bias_correction": self.bias_correction,
+            "stderr_model": self.stderr_model,
         }
 
 
@@ -91,9 +96,11 @@ def assemble_result(
     substeps: int = 0,
     problem=None,
     bias=None,
+    cov_model=None,
 ) -> FitResult:
     """The `FitResult` of a fit: standard errors and correlations from the
-    covariances [SI^2] (``fit`` order); the other fields as given."""
+    covariances [SI^2] (``fit`` order; ``cov_model``: the model-error part of
+    ``cov``, None: not estimated); the other fields as given."""
     cov = np.asarray(cov)
     cov_cr = np.asarray(cov_cramer_rao)
     se = np.sqrt(np.maximum(np.diag(cov), 0))
@@ -121,6 +128,9 @@ def assemble_result(
         u=np.asarray(u),
         problem=problem,
         bias_correction=dict(bias or {}),
+        stderr_model={}
+        if cov_model is None
+        else {n: float(np.sqrt(max(v, 0.0))) for n, v in zip(fit, np.diag(cov_model), strict=True)},
     )
 
 
@@ -190,6 +200,7 @@ def make_result(
         substeps=prob.substeps,
         problem=prob,
         bias=bias,
+        cov_model=unc.get("cov_model"),
     )
 
 

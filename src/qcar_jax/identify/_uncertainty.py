@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..model._unknowns import ParameterTransform
-from ._problem import Problem, evaluate, log_residuals
+from ._problem import Problem, evaluate, log_residuals, replace, residuals_jit
 
 UNIDENTIFIED_REL = 0.5
 SINGULAR_COND = 1e12
@@ -57,27 +57,30 @@ def _pinv_sym(H):
     return (V * winv) @ V.T
 
 
-def fit_uncertainty(u, prob: Problem, *, z_noise: bool = True, rj=None, extra_cov_u=None) -> dict:
-    """Covariances of the fitted physical parameters at ``u``.
+def model_error_shift(u, prob: Problem, r, J):
+    """The fit model's own error at ``u``, propagated into the unknowns.
 
-    Returns {``cov``: sandwich covariance (or the Cramér-Rao one when
-    ``z_noise`` is False or no log is driven by its z), ``cov_cramer_rao``,
-    ``cov_u``, ``hessian`` (J^T J in u), ``expected_loss`` (the loss expected
-    at the truth under the noise model, z-noise included: 1 + sigma_z^2
-    trace(J_z J_z^T) / n, trace by a Hutchinson estimate), ``warnings``}. Covariances are in SI
-    units squared, in ``prob.fit`` order. ``rj``: (residuals, Jacobian) at u
-    if already known; ``extra_cov_u``: a covariance (in u) added to the
-    sandwich one (e.g. that of a bias correction).
-    """
-    u = jnp.asarray(u, dtype=float)
-    _, J = evaluate(u, prob) if rj is None else rj
-    H = J.T @ J
-    # normalise for the inverse (parameters of very different scales)
-    d = np.sqrt(np.maximum(np.diag(H), 1e-300))
-    Hn = H / np.outer(d, d)
-    Hn_inv = _pinv_sym(Hn)
-    H_inv = Hn_inv / np.outer(d, d)
-    B = np.zeros_like(H)
+    The reference model: RK4 with twice the substeps, driven (logs read from
+    their z) by local degree-5 polynomials through 6 neighbouring samples
+    instead of the natural cubic spline (`qcar_jax.identify._grid_model.GROUNDS`:
+    O(h^6) inside the log and at its ends, where the natural end conditions
+    make the spline O(h^2); the ground velocity of ``v1`` likewise). The
+    difference delta = r - r_ref of the weighted residuals estimates the model
+    error to leading order (RK4 discretisation and ground interpolation), and
+    the least-squares estimate moves by delta_u = -(J^T J)^-1 J^T delta because
+    of it. Returns delta_u (zeros when the reference is not finite)."""
+    ref = replace(prob, substeps=2 * prob.substeps, ground="local6", integrator="rk4")
+    r_ref = np.asarray(residuals_jit(jnp.asarray(u, dtype=float), ref))
+    delta = np.asarray(r) - r_ref
+    if not np.all(np.isfinite(delta)):
+        return np.zeros(J.shape[1])
+    return -np.linalg.lstsq(J, delta, rcond=None)[0]
+
+
+def _z_noise_terms(u, prob: Problem, J, z_noise: bool):
+    """(B = sum sigma_z^2 A A^T, expected sum of squared residuals due to the
+    noise of z, residuals used) over the logs driven by their z."""
+    B = np.zeros((J.shape[1], J.shape[1]))
     n_used = 0
     extra = 0.0  # expected sum of squared residuals due to the noise of z
     rng = np.random.default_rng(0)
@@ -95,23 +98,52 @@ def fit_uncertainty(u, prob: Problem, *, z_noise: bool = True, rj=None, extra_co
             Ap = np.asarray(z_products(u, prob, k, jnp.asarray(probe)))
             extra += sz**2 * float(np.mean(np.sum(Ap**2, axis=1)))
         row += m
-    cov_u_cr = H_inv
+    return B, extra, n_used
+
+
+def fit_uncertainty(
+    u, prob: Problem, *, z_noise: bool = True, rj=None, extra_cov_u=None, model_error=True
+) -> dict:
+    """Covariances of the fitted physical parameters at ``u``.
+
+    Returns {``cov``: sandwich covariance (or the Cramér-Rao one when
+    ``z_noise`` is False or no log is driven by its z) plus, when
+    ``model_error``, that of the fit model's own error (`model_error_shift`,
+    as a bias bound in quadrature: outer(delta, delta)), ``cov_cramer_rao``,
+    ``cov_model`` (that outer product, zeros without ``model_error``),
+    ``cov_u``, ``hessian`` (J^T J in u), ``expected_loss`` (the loss expected
+    at the truth under the noise model, z-noise included: 1 + sigma_z^2
+    trace(J_z J_z^T) / n, trace by a Hutchinson estimate), ``warnings``}.
+    Covariances are in SI units squared, in ``prob.fit`` order. ``rj``:
+    (residuals, Jacobian) at u if already known; ``extra_cov_u``: a
+    covariance (in u) added to the sandwich one (e.g. that of a bias
+    correction).
+    """
+    u = jnp.asarray(u, dtype=float)
+    r, J = evaluate(u, prob) if rj is None else rj
+    H = J.T @ J
+    # normalise for the inverse (parameters of very different scales)
+    d = np.sqrt(np.maximum(np.diag(H), 1e-300))
+    Hn = H / np.outer(d, d)
+    H_inv = _pinv_sym(Hn) / np.outer(d, d)
+    B, extra, n_used = _z_noise_terms(u, prob, J, z_noise)
     cov_u = H_inv @ (H + B) @ H_inv
     if extra_cov_u is not None:
         cov_u = cov_u + extra_cov_u
+    du = model_error_shift(u, prob, r, J) if model_error else np.zeros(J.shape[1])
+    cov_u = cov_u + np.outer(du, du)
     P = prob.n_params
     car, _ = prob.unpack(u)
     D = np.asarray(prob.transform.scales(car))
     cov = cov_u[:P, :P] * np.outer(D, D)
-    cov_cr = cov_u_cr[:P, :P] * np.outer(D, D)
     warnings = identifiability_warnings(prob.transform, car, cov, Hn[:P, :P])
-    expected = (n_used + extra) / max(n_used, 1)
     return {
         "cov": cov,
-        "cov_cramer_rao": cov_cr,
+        "cov_cramer_rao": H_inv[:P, :P] * np.outer(D, D),
+        "cov_model": np.outer(du[:P] * D, du[:P] * D),
         "cov_u": cov_u,
         "hessian": H,
-        "expected_loss": expected,
+        "expected_loss": (n_used + extra) / max(n_used, 1),
         "warnings": warnings,
     }
 

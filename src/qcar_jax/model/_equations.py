@@ -31,25 +31,16 @@ from typing import TYPE_CHECKING
 
 import jax.numpy as jnp
 
-from .._errors import check
+from .._checks import check
 
 if TYPE_CHECKING:  # type hints only: _car imports this module
     from ._car import QuarterCar
 
-#: channels of `output_channels` (SI units: m, m/s, m/s^2, N)
-OUTPUT_CHANNELS = (
-    "x1",
-    "x2",
-    "v1",
-    "v2",
-    "a1",
-    "a2",
-    "tire_force",
-    "suspension_deflection",
-    "dx1",
-    "dx2",
-    "s",
-)
+#: the state channels in paper coordinates (x1, x2 from the unstretched springs; SI units:
+#: m, m/s, m/s^2, N): the columns of ``qcar simulate`` after t and z
+PAPER_CHANNELS = ("x1", "x2", "v1", "v2", "a1", "a2", "tire_force", "suspension_deflection")
+#: channels of `output_channels`: the paper channels and those measured from equilibrium
+OUTPUT_CHANNELS = (*PAPER_CHANNELS, "dx1", "dx2", "s")
 
 
 #: the message of the traced entry-point check (`require_equilibrium`)

@@ -25,7 +25,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from .._errors import warn_if_float32
+from .._checks import warn_if_float32
 from ._car import QuarterCar
 from ._equations import linear_matrices, require_equilibrium
 from ._linear import check_about, modal_eigen, tire_stiffness

@@ -12,7 +12,7 @@ import numpy as np
 from ..model._car import QuarterCar
 from ..ride._metrics import METRIC_NAMES, Metrics
 from ..ride._spectral import RoadSpectrum
-from ..ride._tuning import TuningResult, bound_value
+from ..ride._tuning import UNITS, TuningResult, active_names, bound_value, bound_warnings
 
 
 def metrics_dict(m: Metrics) -> dict[str, float]:
@@ -25,15 +25,18 @@ def index_tree(tree, i: int):
     return jax.tree_util.tree_map(lambda x: x[i], tree)
 
 
-def pareto_points(front: TuningResult, weights) -> list[dict]:
+def pareto_points(front: TuningResult, weights, problem=None) -> list[dict]:
     """The ``pareto`` list of the tune document for a batched `TuningResult` of
     `pareto_front`: per comfort weight {weight, params, metrics, objective, satisfied
-    (every metric constraint), converged}."""
+    (every metric constraint), converged} and, given the tuning ``problem``
+    (`make_problem`), ``active``: the active constraints and bounds (`active_names`)."""
     n = len(weights)
     sat = np.asarray(front.satisfied).reshape(n, -1)
     conv = np.asarray(front.converged)
-    return [
-        {
+    act = np.asarray(front.active).reshape(n, -1)
+    points = []
+    for i, wi in enumerate(weights):
+        point = {
             "weight": float(wi),
             "params": index_tree(front.car, i).to_dict(),
             "metrics": metrics_dict(index_tree(front.metrics, i)),
@@ -41,8 +44,27 @@ def pareto_points(front: TuningResult, weights) -> list[dict]:
             "satisfied": bool(np.all(sat[i])),
             "converged": bool(conv[i]),
         }
-        for i, wi in enumerate(weights)
-    ]
+        if problem is not None:
+            point["active"] = active_names(act[i], problem)
+        points.append(point)
+    return points
+
+
+def collapse_warning(run: dict) -> str:
+    """The warning (text) for one collapsed run of Pareto points (`pareto_collapse`)."""
+    design = ", ".join(f"{n} = {v:.6g} {UNITS[n]}" for n, v in run["params"].items())
+    why = ", ".join(run["active"]) or "nothing"
+    tail = (
+        " (as many active as tuned parameters: the design is pinned to that corner and "
+        "the weight cannot move it)"
+        if run["vertex"]
+        else ""
+    )
+    w0, w1 = run["weights"]
+    return (
+        f"the Pareto front collapses to one design over weights {w0:g} to {w1:g} (points "
+        f"{run['first']} to {run['last']}): {design}; active there: {why}{tail}"
+    )
 
 
 def tune_warnings(
@@ -50,12 +72,17 @@ def tune_warnings(
     pareto: list[dict],
     validated: dict | None = None,
     validated_stderr: dict | None = None,
+    *,
+    problem=None,
+    collapse: list[dict] = (),
 ) -> list[str]:
-    """The warnings (text) of a tuning run: an unconverged KKT polish, infeasible Pareto
-    points (``pareto`` as of `pareto_points`), and, given the simulated metrics of the
-    optimum with their standard errors, metrics that differ from the frequency-domain ones
-    by more than 4 standard errors (+ 0.1 %), and tire tension in the simulation."""
-    warnings = []
+    """The warnings (text) of a tuning run: given the ``problem`` (`make_problem`), an
+    optimum on a bound (`bound_warnings`); an unconverged KKT polish, infeasible Pareto
+    points (``pareto`` as of `pareto_points`), runs of Pareto points that are one design
+    (``collapse``, `pareto_collapse`), and, given the simulated metrics of the optimum
+    with their standard errors, metrics that differ from the frequency-domain ones by
+    more than 4 standard errors (+ 0.1 %), and tire tension in the simulation."""
+    warnings = [] if problem is None else bound_warnings(res, problem)
     if not bool(res.converged):
         warnings.append(
             "the KKT polish did not converge; the optimum is the augmented-Lagrangian "
@@ -67,6 +94,7 @@ def tune_warnings(
             f"Pareto points with weight {', '.join(f'{b:g}' for b in bad)} violate a "
             "constraint (infeasible there)"
         )
+    warnings.extend(collapse_warning(run) for run in collapse)
     if validated is None:
         return warnings
     opt_m = metrics_dict(res.metrics)
@@ -148,12 +176,14 @@ def tune_document(
     validated_stderr: dict | None,
     sensitivities: dict | None,
     seconds: float,
+    pareto_collapse: list[dict] = (),
 ) -> dict:
     """The ``qcar tune`` JSON object: road, objective (spec, comfort weight, comfort
     metric, normalising scales, value), tuned names, initial and optimum {params,
     metrics}, constraints, bounds, validated metrics by simulation (None if not run) with
     their standard errors, the Pareto points, ``seconds`` (wall time [s]), warnings
-    (`tune_warnings`) and, if computed, sensitivities. ``car``: the initial design;
+    (`tune_warnings`), the runs of Pareto points that are one design (``pareto_collapse``,
+    of `pareto_collapse`) and, if computed, sensitivities. ``car``: the initial design;
     ``problem``: `make_problem` of the run; ``res``: the `tune` result."""
     scales = tuple(float(x) for x in np.asarray(problem.scales))
     out = {
@@ -179,7 +209,10 @@ def tune_document(
         "validated_stderr": validated_stderr,
         "pareto": pareto,
         "seconds": seconds,
-        "warnings": tune_warnings(res, pareto, validated, validated_stderr),
+        "warnings": tune_warnings(
+            res, pareto, validated, validated_stderr, problem=problem, collapse=pareto_collapse
+        ),
+        "pareto_collapse": list(pareto_collapse),
     }
     if sensitivities is not None:
         out["sensitivities"] = sensitivities

@@ -163,6 +163,14 @@ def white_noise_metrics(car: QuarterCar, intensity) -> Metrics:
     )
 
 
+def static_sag(car: QuarterCar):
+    """Static deflection of the suspension spring, m2 g / k2 [m]: how far the body
+    sinks on its spring from the spring's free length under its own weight. The same
+    as g / omega_b^2 with omega_b = sqrt(k2/m2) the body-on-spring bounce frequency, so
+    a limit on it is a lower limit on that frequency (0.25 m: 1.0 Hz)."""
+    return car.m2 * car.g / car.k2
+
+
 def comfort_optimal_damping(car: QuarterCar):
     """c2 minimising RMS body acceleration for white road velocity at fixed k2
     (linear car): c2* = k2 sqrt((m1 + m2)/kappa) [N s/m]."""

@@ -10,15 +10,20 @@ holding (``rms_tire_load``), C0, R0 their values at the initial design (the
 normalisation is held fixed), w = 1 for ``"comfort"``, 0 for
 ``"road-holding"``, W for ``"weighted:W"``; subject to
 
-    rms_travel <= max_travel,  tension_fraction <= max_tension,  lo <= p <= hi.
+    rms_travel <= max_travel,  tension_fraction <= max_tension,
+    static_sag = m2 g / k2 <= max_static_sag  (when k2 is tuned),  lo <= p <= hi.
 
-Metrics are the frequency-domain ones (`road_metrics`), differentiable.
+Metrics are the frequency-domain ones (`road_metrics`), differentiable. The static
+sag limit is on by default (`DEFAULT_MAX_STATIC_SAG` = 0.25 m, a body bounce
+frequency sqrt(g / sag) / (2 pi) of at least 1.0 Hz, the soft end of passenger
+cars; docs/tuning.md): without it a comfort objective softens k2 without end,
+down to whatever bound stops it.
 
 Method. Unknowns u: u = ln(p/p0) for k1, k2, c2 (positivity by
 reparametrisation), u = (mu1 - mu1_0)/mu_s for mu1 (mu_s = k1^2/(4 W), the
 equilibrium limit): the `ParameterTransform` of `qcar_jax.model._unknowns`, shared
 with the fits, at the initial design. Constraints in the scaled form g(u) <= 0: ln(value/limit)
-for the metrics, (u - u_hi)/span and (u_lo - u)/span for the bounds.
+for the metrics and the static sag, (u - u_hi)/span and (u_lo - u)/span for the bounds.
 
 1. Augmented Lagrangian (Powell-Hestenes-Rockafellar) for the metric
    constraints: ``outer`` multiplier updates lambda <- max(0, lambda + rho g),
@@ -27,7 +32,9 @@ for the metrics, (u - u_hi)/span and (u_lo - u)/span for the bounds.
    each step projected onto the bounds (a box in u). One jitted `lax.scan`.
 2. Newton polish of the KKT system on the active set the AL found (lambda_i +
    rho g_i > 0 for metric constraints; a bound is active where the iterate sits on
-   it and the projected gradient points outward): F(u, lambda) = [grad J +
+   it and the projected gradient points outward), updated over a few primal-dual
+   active-set rounds (a Newton path that crosses a constraint steps back to the first
+   one crossed and activates it): F(u, lambda) = [grad J +
    sum_a lambda_a grad g_a; g_a (active); lambda_i (inactive)] = 0, to rounding,
    so active constraints hold exactly.
    The polished point is kept only if it is feasible, has lambda >= 0 and a small
@@ -37,6 +44,10 @@ for the metrics, (u - u_hi)/span and (u_lo - u)/span for the bounds.
    d(u*, lambda*)/d theta = -(dF/d(u, lambda))^-1 dF/d theta (`sensitivities`).
 
 The Pareto front (`pareto_front`) vmaps the whole solve over w: one compiled call.
+
+Diagnostics (host side): `bound_warnings` names every tuned parameter whose optimum
+sits on a bound; `pareto_collapse` finds runs of consecutive Pareto points that are
+one design (the weight range and the constraints and bounds active there).
 """
 
 from __future__ import annotations
@@ -54,12 +65,17 @@ from .._errors import QcarInputError
 from ..model._car import PARAM_NAMES, QuarterCar, validate
 from ..model._roads import RoadSpectrum
 from ..model._unknowns import LOG_PARAMS, TRANSFORMABLE, ParameterTransform
-from ._metrics import Metrics, road_metrics
+from ._defaults import DEFAULT_MAX_STATIC_SAG
+from ._metrics import Metrics, road_metrics, static_sag
 from ._spectral import METHODS
 
 TUNABLE = TRANSFORMABLE  # k1, k2, c2 on log scale, mu1 shifted (model/_unknowns)
-CONSTRAINT_NAMES = ("rms_travel", "tension_fraction")
+CONSTRAINT_NAMES = ("rms_travel", "tension_fraction", "static_sag")
 DEFAULT_BOUND_FACTOR = 5.0
+UNITS = {"k1": "N/m", "k2": "N/m", "c2": "N s/m", "mu1": "N/m^2"}
+COLLAPSE_RTOL = 1e-6
+"""Consecutive Pareto designs closer than this (in the unknowns u: relative for
+k1, k2, c2) are one design (`pareto_collapse`)."""
 
 
 def parse_objective(objective) -> float:
@@ -84,7 +100,7 @@ def parse_objective(objective) -> float:
             "(W in [0, 1]: weight of comfort)"
         )
     if not (math.isfinite(w) and 0.0 <= w <= 1.0):
-        raise QcarInputError(f"objective weight W = {w!r} must be in [0, 1]")
+        raise QcarInputError(f"objective weight W = {w:g} must be in [0, 1]")
     return w
 
 
@@ -128,7 +144,10 @@ class _Problem(eqx.Module):
 
     ``transform``: unknowns u <-> tuned values (u = 0 at the start ``car0``);
     ``lo``, ``hi``: the bounds [SI], ``u_lo``, ``u_hi`` the same in unknowns (a box);
-    ``limits``: of the metric constraints; ``scales``: the normalisation (C0, R0).
+    ``limits``: of the metric constraints (and the static sag); ``scales``: the
+    normalisation (C0, R0); ``sag_limit``: the static sag limit asked for [m] (NaN for
+    none; a constraint only where k2 is tuned); ``given_bounds``: the names whose bounds
+    were given (the others have the default bounds).
     """
 
     names: tuple = eqx.field(static=True)
@@ -147,6 +166,8 @@ class _Problem(eqx.Module):
     u_hi: jnp.ndarray
     limits: jnp.ndarray
     scales: jnp.ndarray  # (C0, R0)
+    sag_limit: jnp.ndarray
+    given_bounds: tuple = eqx.field(static=True, default=())
 
     @property
     def need_skew(self) -> bool:
@@ -161,7 +182,11 @@ class _Problem(eqx.Module):
         return self.transform.car(self.car0 if theta is None else theta, u)
 
     def metrics_of(self, u, theta=None, *, full=False):
-        car = self.car_of(u, theta)
+        """The `Metrics` of the car at ``u``: those the problem needs, or (``full``) all
+        six with the nonlinear corrections."""
+        return self.metrics_of_car(self.car_of(u, theta), full=full)
+
+    def metrics_of_car(self, car, *, full=False):
         if full:
             return road_metrics(
                 car,
@@ -184,10 +209,11 @@ class _Problem(eqx.Module):
 
     def parts(self, u, w, theta=None):
         """(J, g) at u: objective and scaled constraints (metric, upper, lower)."""
-        m = self.metrics_of(u, theta)
+        car = self.car_of(u, theta)
+        m = self.metrics_of_car(car)
         J = w * m[self.comfort] / self.scales[0] + (1 - w) * m.rms_tire_load / self.scales[1]
         gm = [
-            jnp.log(jnp.maximum(m[c], 1e-300) / self.limits[i])
+            jnp.log(jnp.maximum(constraint_value(c, m, car), 1e-300) / self.limits[i])
             for i, c in enumerate(self.constraint_names)
         ]
         span = self.u_hi - self.u_lo
@@ -195,6 +221,12 @@ class _Problem(eqx.Module):
             [jnp.stack(gm) if gm else jnp.zeros(0), (u - self.u_hi) / span, (self.u_lo - u) / span]
         )
         return J, g
+
+
+def constraint_value(name: str, metrics: Metrics, car: QuarterCar):
+    """The value of constraint ``name`` (in `CONSTRAINT_NAMES`): `static_sag` of
+    ``car`` [m], else the metric of that name."""
+    return static_sag(car) if name == "static_sag" else metrics[name]
 
 
 def _kkt(problem, z, w, active, theta=None):
@@ -286,10 +318,28 @@ def _newton_polish(problem: _Problem, w, z, act, newton: int):
     return z
 
 
+ACTIVE_SET_ROUNDS = 4
+
+
+def _blocking_step(problem: _Problem, w, u_prev, u_new, act):
+    """(t, block): where the Newton path u_prev -> u_new first crosses an inactive
+    constraint that held at u_prev (linear interpolation of the scaled g), t in [0, 1]
+    (1 if none does), and the mask of the constraints crossed there."""
+    _, g0 = problem.parts(u_prev, w)
+    _, g1 = problem.parts(u_new, w)
+    cross = ~act & (g0 <= 1e-10) & (g1 > 1e-10)
+    t = jnp.where(cross, jnp.clip(g0 / jnp.minimum(g0 - g1, -1e-300), 0.0, 1.0), 1.0)
+    t_min = jnp.min(t)
+    return t_min, cross & (t <= t_min + 1e-12)
+
+
 def _active_set_newton(problem: _Problem, w, z0, active, newton: int, tol):
-    """Three primal-dual active-set rounds: Newton on the current set, then activate
-    violated constraints and release those with negative multipliers. Returns the last
-    polished z = (u, lambda) and the active set it was polished on."""
+    """`ACTIVE_SET_ROUNDS` primal-dual active-set rounds: Newton on the current set;
+    if that crosses a constraint that held, step back to the first one crossed and
+    activate it (so that a Newton step past several constraints, or into the box,
+    does not activate conflicting ones); else activate violated constraints and bounds
+    reached, and release those with negative multipliers. Returns the last polished
+    z = (u, lambda) and the active set it was polished on."""
     n = len(problem.names)
     nc = len(problem.constraint_names)
 
@@ -302,10 +352,19 @@ def _active_set_newton(problem: _Problem, w, z0, active, newton: int, tol):
         on_box = jnp.concatenate(
             [jnp.zeros(nc, bool), zn[:n] >= problem.u_hi - tol, zn[:n] <= problem.u_lo + tol]
         )
-        new = (act & (lam > 0)) | (~act & ((g > 1e-10) | on_box))
-        return (jnp.concatenate([zn[:n], jnp.where(new, lam, 0.0)]), new, zn, act), None
+        t, block = _blocking_step(problem, w, z[:n], zn[:n], act)
+        blocked = jnp.any(block)
+        new = jnp.where(
+            blocked,
+            (act & (lam > 0)) | block,
+            (act & (lam > 0)) | (~act & ((g > 1e-10) | on_box)),
+        )
+        u = jnp.where(blocked, z[:n] + t * (zn[:n] - z[:n]), zn[:n])
+        return (jnp.concatenate([u, jnp.where(new & ~block, lam, 0.0)]), new, zn, act), None
 
-    (_, _, z, active), _ = jax.lax.scan(active_set_round, (z0, active, z0, active), None, length=3)
+    (_, _, z, active), _ = jax.lax.scan(
+        active_set_round, (z0, active, z0, active), None, length=ACTIVE_SET_ROUNDS
+    )
     return z, active
 
 
@@ -332,13 +391,18 @@ def _tuning_result(problem: _Problem, w, u, lam, active, res, ok) -> TuningResul
     """The `TuningResult` at unknowns ``u`` (full nonlinear, Wk metrics of the car there)."""
     nc = len(problem.constraint_names)
     J, _ = problem.parts(u, w)
-    met = problem.metrics_of(u, full=True)
-    cv = jnp.stack([met[c] for c in problem.constraint_names]) if nc else jnp.zeros(0)
+    car = problem.car_of(u)
+    met = problem.metrics_of_car(car, full=True)
+    cv = (
+        jnp.stack([constraint_value(c, met, car) for c in problem.constraint_names])
+        if nc
+        else jnp.zeros(0)
+    )
     return TuningResult(
         names=problem.names,
         constraint_names=problem.constraint_names,
         values=problem.params_of(u),
-        car=problem.car_of(u),
+        car=car,
         metrics=met,
         objective=J,
         constraint_values=cv,
@@ -430,18 +494,28 @@ def _parameter_bounds(name: str, start: float, given, mu_scale: float) -> tuple[
     return lo, hi
 
 
-def _metric_constraints(max_travel, max_tension) -> tuple[tuple[str, ...], list[float]]:
-    """(names, limits) of the metric constraints given (None: no constraint), checked:
-    positive and finite limits, the tension fraction's below 1."""
+def _metric_constraints(
+    max_travel, max_tension, max_static_sag, names
+) -> tuple[tuple[str, ...], list[float]]:
+    """(names, limits) of the constraints given (None: no constraint), checked:
+    positive and finite limits, the tension fraction's below 1. The static sag is a
+    constraint only where k2 is among the tuned ``names`` (else it is fixed)."""
     cnames, limits = [], []
-    for cname, lim in (("rms_travel", max_travel), ("tension_fraction", max_tension)):
+    given = (
+        ("rms_travel", max_travel),
+        ("tension_fraction", max_tension),
+        ("static_sag", max_static_sag),
+    )
+    for cname, lim in given:
         if lim is None:
             continue
         lim = float(lim)
         if not (math.isfinite(lim) and lim > 0):
-            raise QcarInputError(f"limit on {cname} = {lim!r} must be positive and finite")
+            raise QcarInputError(f"limit on {cname} = {lim:g} must be positive and finite")
         if cname == "tension_fraction" and lim >= 1:
-            raise QcarInputError(f"limit on tension_fraction = {lim!r} must be below 1")
+            raise QcarInputError(f"limit on tension_fraction = {lim:g} must be below 1")
+        if cname == "static_sag" and "k2" not in names:
+            continue  # fixed by the untuned k2: see `bound_warnings`
         cnames.append(cname)
         limits.append(lim)
     return tuple(cnames), limits
@@ -455,6 +529,7 @@ def make_problem(
     tune: Sequence[str] = ("k2", "c2"),
     max_travel: float | None = None,
     max_tension: float | None = None,
+    max_static_sag: float | None = DEFAULT_MAX_STATIC_SAG,
     bounds: Mapping[str, tuple[float, float]] | None = None,
     method: str = "band",
     nonlinear: bool = True,
@@ -480,7 +555,7 @@ def make_problem(
     start = car.to_dict()
     box = [_parameter_bounds(n, start[n], bounds.get(n), mu_scale) for n in names]
     lo, hi = [pair[0] for pair in box], [pair[1] for pair in box]
-    cnames, limits = _metric_constraints(max_travel, max_tension)
+    cnames, limits = _metric_constraints(max_travel, max_tension, max_static_sag, names)
     comfort = "rms_a2_wk" if weighting == "wk" else "rms_a2"
     if scales is None:
         m0 = _metrics_jit(car, spectrum, method, comfort == "rms_a2_wk", nodes)
@@ -502,6 +577,8 @@ def make_problem(
         u_hi=transform.to_unknowns(hi),
         limits=jnp.asarray(limits, dtype=float),
         scales=jnp.asarray(scales, dtype=float),
+        sag_limit=jnp.asarray(np.nan if max_static_sag is None else float(max_static_sag)),
+        given_bounds=tuple(n for n in names if n in bounds),
     )
 
 
@@ -514,6 +591,7 @@ def tune(
     tune: Sequence[str] = ("k2", "c2"),
     max_travel: float | None = None,
     max_tension: float | None = None,
+    max_static_sag: float | None = DEFAULT_MAX_STATIC_SAG,
     bounds: Mapping[str, tuple[float, float]] | None = None,
     optimizer: optax.GradientTransformation | None = None,
     method: str = "band",
@@ -537,6 +615,8 @@ def tune(
         weighting: ``"wk"`` (ISO 2631-1 Wk comfort) or ``"none"`` (raw rms_a2).
         tune: tuned parameter names among k1, k2, c2, mu1.
         max_travel: limit on rms_travel [m]; max_tension: limit on tension_fraction.
+        max_static_sag: limit on the static sag m2 g / k2 [m] where k2 is tuned
+            (default `DEFAULT_MAX_STATIC_SAG` = 0.25 m, body bounce >= 1 Hz; None: off).
         bounds: {name: (lo, hi)} in SI units (default: [p/5, 5 p] for stiffness
             and damping, [-k1^2/(4W), 0.9 k1^2/(4W)] for mu1).
         optimizer: any `optax.GradientTransformation` (default Adam(0.05)).
@@ -552,6 +632,7 @@ def tune(
         tune=tune,
         max_travel=max_travel,
         max_tension=max_tension,
+        max_static_sag=max_static_sag,
         bounds=bounds,
         method=method,
         nonlinear=nonlinear,
@@ -610,6 +691,7 @@ def pareto_front(
     tune: Sequence[str] = ("k2", "c2"),
     max_travel: float | None = None,
     max_tension: float | None = None,
+    max_static_sag: float | None = DEFAULT_MAX_STATIC_SAG,
     bounds: Mapping[str, tuple[float, float]] | None = None,
     optimizer: optax.GradientTransformation | None = None,
     method: str = "band",
@@ -624,7 +706,8 @@ def pareto_front(
 ) -> TuningResult:
     """Comfort/road-holding Pareto front: `tune` for each comfort weight in
     ``weights`` (in [0, 1]) in one vmapped, jitted call. Returns a batched
-    `TuningResult` (check ``satisfied`` and ``converged`` per point)."""
+    `TuningResult` (check ``satisfied`` and ``converged`` per point; `pareto_collapse`
+    finds the weight ranges over which the front is one design)."""
     problem = make_problem(
         car,
         spectrum,
@@ -632,6 +715,7 @@ def pareto_front(
         tune=tune,
         max_travel=max_travel,
         max_tension=max_tension,
+        max_static_sag=max_static_sag,
         bounds=bounds,
         method=method,
         nonlinear=nonlinear,
@@ -696,3 +780,108 @@ def _sens(res, problem, wrt):
         return {n: {} for n in problem.names}
     dp = np.asarray(_sens_jit(problem, res.u, res.multipliers, res.weight, res.active, wrt))
     return {n: {k: float(dp[i, j]) for j, k in enumerate(wrt)} for i, n in enumerate(problem.names)}
+
+
+# ---------------------------------------------------------------------------
+# diagnostics (host side)
+# ---------------------------------------------------------------------------
+
+
+def active_names(active, problem: _Problem) -> list[str]:
+    """Names of the active constraints in an ``active`` mask (`TuningResult.active`,
+    unbatched): the constraint names, then ``"k2 upper bound"``, ``"c2 lower bound"``..."""
+    act = np.asarray(active, dtype=bool)
+    labels = (
+        list(problem.constraint_names)
+        + [f"{n} upper bound" for n in problem.names]
+        + [f"{n} lower bound" for n in problem.names]
+    )
+    return [lab for lab, a in zip(labels, act, strict=True) if a]
+
+
+def _on_bound(res: TuningResult, problem: _Problem, i: int, which: str) -> bool:
+    """Tuned parameter ``i`` of the (unbatched) ``res`` sits on its bound ``which``:
+    flagged active, or within 1e-9 of the box's span of it in the unknowns."""
+    nc, n = len(problem.constraint_names), len(problem.names)
+    k = nc + i if which == "hi" else nc + n + i
+    u, u_b = float(res.u[i]), float((problem.u_hi if which == "hi" else problem.u_lo)[i])
+    span = float(problem.u_hi[i] - problem.u_lo[i])
+    return bool(np.asarray(res.active)[k]) or abs(u - u_b) <= 1e-9 * span
+
+
+def _bound_meaning(name: str, which: str, default: bool) -> str:
+    """What sitting on bound ``which`` of ``name`` means, for `bound_warnings`."""
+    side = "lower" if which == "lo" else "upper"
+    if name == "mu1" and which == "hi" and default:
+        return (
+            "the default upper bound 0.9 k1^2/(4 (m1+m2) g), near the end of the static "
+            "equilibrium (the tire would collapse beyond k1^2/(4 (m1+m2) g))"
+        )
+    if not default:
+        return f"the {side} bound given"
+    op = "/" if which == "lo" else "*"
+    return (
+        f"the default {side} bound (the start {op} {DEFAULT_BOUND_FACTOR:g}: a search box, "
+        "not a design limit)"
+    )
+
+
+def bound_warnings(res: TuningResult, problem: _Problem) -> list[str]:
+    """One warning (text) for each tuned parameter whose optimum (unbatched ``res``)
+    sits on a bound: the parameter, the bound and its meaning (the objective would
+    improve beyond it, so the bound, not the road, sets the value), and, where k2 is
+    not tuned, a static sag m2 g / k2 above the limit asked for."""
+    out = []
+    for i, n in enumerate(problem.names):
+        for which in ("lo", "hi"):
+            if not _on_bound(res, problem, i, which):
+                continue
+            b = bound_value(problem, i, which)
+            meaning = _bound_meaning(n, which, n not in problem.given_bounds)
+            out.append(
+                f"the optimum {n} = {float(res.values[i]):.6g} {UNITS[n]} sits on "
+                f"{meaning}, {b:.6g} {UNITS[n]}: the objective would still improve beyond "
+                f"it, so the bound sets {n}, not the road; widen the bound (--bounds "
+                f"{n}=LO:HI) or limit the design by a constraint instead"
+            )
+    sag_lim = float(problem.sag_limit)
+    sag = float(static_sag(res.car))
+    if "k2" not in problem.names and math.isfinite(sag_lim) and sag > sag_lim * (1 + 1e-9):
+        out.append(
+            f"the static sag m2 g / k2 = {sag:.4g} m exceeds its limit {sag_lim:g} m, and k2 "
+            "is not tuned: the car sits deep on its spring (stiffen k2 or tune it)"
+        )
+    return out
+
+
+def pareto_collapse(front: TuningResult, problem: _Problem, rtol=COLLAPSE_RTOL) -> list[dict]:
+    """Runs of consecutive Pareto points (a batched `pareto_front` result, weights
+    ascending) that are one design: unknowns u within ``rtol`` (relative in k1, k2, c2).
+    Each run: {``first``, ``last`` (point indices), ``weights`` [w_first, w_last],
+    ``params`` {tuned name: value}, ``active`` (`active_names` at the first point),
+    ``vertex``: as many constraints and bounds active as parameters tuned, so the
+    design is pinned to that corner and the weight cannot move it}. Empty if all
+    points differ."""
+    u = np.asarray(front.u)
+    same = np.all(np.abs(np.diff(u, axis=0)) <= rtol, axis=1) if len(u) > 1 else []
+    runs, i = [], 0
+    while i < len(same):
+        if not same[i]:
+            i += 1
+            continue
+        j = i
+        while j < len(same) and same[j]:
+            j += 1
+        act = active_names(np.asarray(front.active)[i], problem)
+        runs.append(
+            {
+                "first": i,
+                "last": j,
+                "weights": [float(front.weight[i]), float(front.weight[j])],
+                "params": {n: float(front.values[i, k]) for k, n in enumerate(problem.names)},
+                "active": act,
+                "vertex": len(act) >= len(problem.names),
+            }
+        )
+        i = j
+    return runs

@@ -36,7 +36,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .._errors import QcarInputError, warn_if_float32
+from .._checks import warn_if_float32
+from .._errors import QcarInputError
 from ..model._car import QuarterCar
 from ..model._equations import harmonic_forcing, require_equilibrium
 from ..model._linear import check_about, dynamic_stiffness, tire_stiffness

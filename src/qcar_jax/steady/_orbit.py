@@ -14,7 +14,7 @@ import abc
 import jax
 import jax.numpy as jnp
 
-from .._errors import warn_if_float32
+from .._checks import warn_if_float32
 from ..model._car import QuarterCar
 from ._asymptotic import asymptotic_steady_state
 from ._floquet import floquet_multipliers

@@ -9,23 +9,19 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .._errors import QcarInputError, warn_if_float32
+from .._checks import warn_if_float32
+from .._errors import QcarInputError
 from ..model._car import QuarterCar
-from ..model._equations import output_channels, require_equilibrium, vector_field
+from ..model._equations import (
+    PAPER_CHANNELS,
+    output_channels,
+    require_equilibrium,
+    vector_field,
+)
 from ..model._roads import Road
 
-SIMULATE_COLUMNS = (
-    "t",
-    "z",
-    "x1",
-    "x2",
-    "v1",
-    "v2",
-    "a1",
-    "a2",
-    "tire_force",
-    "suspension_deflection",
-)
+SIMULATE_COLUMNS = ("t", "z", *PAPER_CHANNELS)
+"""Columns of the ``qcar simulate`` CSV (docs/formats.md)."""
 
 
 class Simulation(eqx.Module):
@@ -195,7 +191,7 @@ def _simulate(
     ys = jnp.where(valid[:, None], ys, jnp.nan)
     z, zd, _ = jax.vmap(road)(ts)
     out = output_channels(
-        car, ys[:, 0], ys[:, 1], ys[:, 2], ys[:, 3], z, SIMULATE_COLUMNS[2:], zdot=zd, static=static
+        car, ys[:, 0], ys[:, 1], ys[:, 2], ys[:, 3], z, PAPER_CHANNELS, zdot=zd, static=static
     )
     tension_mask = valid & (out["x1"] > 0)
     n_valid = jnp.sum(valid)
