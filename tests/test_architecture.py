@@ -32,8 +32,9 @@ LONG_FUNCTIONS_ALLOWED: dict[str, str] = {}
 
 # Imports allowed inside functions: heavy optional dependencies, loaded only when used.
 LAZY_IMPORTS_ANYWHERE = ("matplotlib", "scipy", "importlib.metadata")
-# In the CLI also JAX and its libraries (argument parsing and --help do not need them).
-LAZY_IMPORTS_IN_CLI = ("jax", "jaxlib", "diffrax", "equinox", "optax", "optimistix")
+# In the CLI also JAX itself, in `setup_jax`: the option modules (cli/_cmd_*.py) import no
+# JAX, so `qcar --help` answers at once; the runners (cli/_run_*.py) import at module level.
+LAZY_IMPORTS_IN_CLI = ("jax",)
 
 # Layer of each top-level part of the package (a lower layer never imports a higher one).
 LAYERS = {
@@ -441,3 +442,22 @@ def test_circle_finder_on_a_toy_graph():
     graph = {"a": {"b": 0}, "b": {"c": 0, "d": 0}, "c": {"a": 0}, "d": {}, "e": {"d": 0}}
     assert _strongly_connected(graph) == [["a", "b", "c"]]
     assert _shortest_cycle(graph, ["a", "b", "c"]) == ["a", "b", "c", "a"]
+
+
+def test_cli_parser_imports_no_jax():
+    """`qcar --help` and `qcar presets` must answer without importing JAX (a fresh
+    interpreter builds the whole parser and runs `presets`)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import qcar_jax.cli as c\n"
+        "c.build_parser()\n"
+        "assert c.main(['presets']) == 0\n"
+        "heavy = [m for m in ('jax', 'equinox', 'diffrax', 'optax') if m in sys.modules]\n"
+        "assert not heavy, heavy\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "passenger" in r.stdout

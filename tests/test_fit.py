@@ -260,7 +260,9 @@ def test_multi_log_information_adds(passenger, clean):
         tr2["z"] + 4e-5 * rng.standard_normal(len(T)),
         {c: tr2[c] + 0.01 * np.std(tr2[c]) * rng.standard_normal(len(T)) for c in CH},
     )
-    joint = fit(passenger, [a, b], init=_start(passenger), z_noise=False)
+    # one problem structure for all three (the single fits' one step never fits
+    # the initial state; "auto" may for the joint fit, as the noisy z(t0) moves it)
+    joint = fit(passenger, [a, b], init=_start(passenger), z_noise=False, fit_initial_state=False)
     car = joint.car
     fa = fit(car, a, steps=1, z_noise=False)
     fb = fit(car, b, steps=1, z_noise=False)

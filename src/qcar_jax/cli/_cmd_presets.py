@@ -17,7 +17,7 @@ def register(sub) -> None:
     )
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     add_output_args(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, uses_jax=False)
 
 
 def run(args) -> None:

@@ -84,7 +84,8 @@ def run_command(build_parser, argv) -> int:
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
-        setup_jax()
+        if getattr(args, "uses_jax", True):  # `qcar presets` answers without JAX
+            setup_jax()
         rc = args.func(args)
         return 0 if rc is None else int(rc)
     except SystemExit as e:

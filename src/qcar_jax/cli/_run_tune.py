@@ -7,6 +7,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import optax
 
 from .._errors import QcarInputError
 from .._io import write_json
@@ -50,8 +51,6 @@ def parse_bounds(text: str | None) -> dict[str, tuple[float, float]]:
 
 
 def run(args) -> None:
-    import optax
-
     t_start = time.perf_counter()
     car = vehicle_from_args(args)
     road, spectrum = _road_from_args(args)

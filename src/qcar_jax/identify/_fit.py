@@ -366,8 +366,10 @@ def fit(
             whole (robust to a poor start on long logs). ``"auto"`` (default): fit
             directly, and repeat with continuation if that does not converge to a
             loss near the one the noise levels predict; True: always; False: never.
-        z_noise: account for the noise of the measured z in the standard errors
-            (sandwich estimator, `qcar_jax.identify._uncertainty`; logs driven by z).
+        z_noise: account for the noise of the measured z (sandwich estimator,
+            `qcar_jax.identify._uncertainty`; logs driven by z) and for the fit
+            model's own error (`stderr_model`) in the standard errors; False:
+            measurement noise only.
         same_vehicle: fit logs that name different vehicles as one anyway.
         bias_correction: remove the first-order errors-in-variables bias due to
             the noise of z (`qcar_jax.identify._uncertainty.input_noise_bias`).
@@ -380,26 +382,19 @@ def fit(
     """
     t_start = time.perf_counter()
     fis = _check_initial_state(fit_initial_state)
-    options = dict(
-        roads=roads,
-        fit_initial_state=fis is True,
-        fit_offsets=fit_offsets,
-        substeps=substeps,
-        integrator=integrator,
-    )
+    options = dict(roads=roads, fit_initial_state=fis is True, fit_offsets=fit_offsets)
+    options |= dict(substeps=substeps, integrator=integrator)
     logs, prob, u0, ckpt, warnings = _setup(
         car, logs, fit, init, same_vehicle, checkpoint, resume, options
     )
-    name = optimizer_name(optimizer)
-    steps = _check_steps(steps, optimizer)
+    name, steps = optimizer_name(optimizer), _check_steps(steps, optimizer)
     solver = _Solver(optimizer, steps, xtol, ftol, callback, checkpoint, prob.fit, logs)
     fitted = _optimize(solver, prob, u0, ckpt, continuation, z_noise, warnings)
     if fis == "auto":
         prob, fitted = _auto_initial_state(solver, prob, fitted, z_noise, warnings)
     u, r, J, unc, conv, its = fitted
-    u, r, J, unc, bias = apply_bias_correction(
-        u, prob, r, J, unc, bias_correction and z_noise, warnings
-    )
+    correct = bias_correction and z_noise
+    u, r, J, unc, bias = apply_bias_correction(u, prob, r, J, unc, correct, warnings)
     _final_warnings(r, float(r @ r) / n_used(prob), unc, conv, steps, warnings)
     seconds, names = time.perf_counter() - t_start, [lg.name for lg in logs]
     return make_result(u, prob, r, unc, conv, its, seconds, warnings, name, names, bias)

@@ -40,24 +40,24 @@ def local_poly_weights(t, n_valid, i0, targets, derivative: bool = False):
     """Weights (M, T, 6) and sample indices (M, 6) of the local degree-5 polynomial
     through the 6 samples starting at ``clip(i0 - 2, 0, n_valid - 6)`` (M,) at the
     times ``targets`` (M, T) [s]: its value there (or, ``derivative``, its time
-    derivative [1/s]) is ``sum(w * z[idx][:, None, :], -1)``. Solved in local
-    scaled times (a 6x6 Vandermonde system per stencil)."""
+    derivative [1/s]) is ``sum(w * z[idx][:, None, :], -1)``. Lagrange basis in
+    closed form (no linear solve)."""
     n = LOCAL_POINTS
     j0 = jnp.clip(i0 - 2, 0, jnp.maximum(n_valid - n, 0))
     idx = j0[:, None] + jnp.arange(n)
-    tc = t[idx]  # (M, 6)
-    mid, half = 0.5 * (tc[:, :1] + tc[:, -1:]), 0.5 * (tc[:, -1:] - tc[:, :1])
-    x = (tc - mid) / half  # in [-1, 1]
-    V = x[:, :, None] ** jnp.arange(n)  # (M, 6 points, 6 powers)
-    s = (targets - mid) / half  # (M, T)
-    p = jnp.arange(n)
-    if derivative:
-        rhs = p * s[..., None] ** jnp.maximum(p - 1, 0) / half[:, :, None]
-    else:
-        rhs = s[..., None] ** p  # (M, T, 6 powers)
-    # w V = rhs  <=>  V^T w^T = rhs^T
-    w = jnp.linalg.solve(jnp.swapaxes(V, 1, 2)[:, None], rhs[..., None])[..., 0]
-    return w, idx
+    x = t[idx][:, None, :]  # (M, 1, 6)
+    diff = x[..., :, None] - x[..., None, :]  # x_j - x_m, (M, 1, 6, 6)
+    eye = jnp.eye(n, dtype=bool)
+    denom = jnp.prod(jnp.where(eye, 1.0, diff), axis=-1)  # (M, 1, 6)
+    d = targets[..., None] - x  # s - x_m, (M, T, 6)
+    # numerators prod_{m != j} (s - x_m), as a (M, T, j, m) product
+    terms = jnp.where(eye, 1.0, d[..., None, :])
+    if not derivative:
+        return jnp.prod(terms, axis=-1) / denom, idx
+    # d/ds prod_{m != j} (s - x_m) = sum_{l != j} prod_{m != j, l} (s - x_m)
+    drop = jnp.where(eye[:, None, :] | eye[None, :, :], 1.0, d[..., None, None, :])  # (M,T,j,l,m)
+    num = jnp.sum(jnp.where(eye, 0.0, jnp.prod(drop, axis=-1)), axis=-1)
+    return num / denom, idx
 
 
 def stage_inputs(t, z, n_valid, road: Road | None, substeps: int, ground: str = "spline"):

@@ -49,26 +49,7 @@ from .._errors import QcarInputError
 from .._io import atomic_write_bytes, check_columns, csv_text, read_table
 from ..model._equations import output_channels
 from ..transient._simulate import simulate
-
-CHANNELS = ("x1", "x2", "dx1", "dx2", "s", "a1", "a2", "tire_force", "v1", "v2")
-"""Measured channels a log may carry, in the canonical order."""
-
-COLUMN_ALIASES = {"suspension_deflection": "s"}
-"""Column names read as another channel's (the ``qcar simulate`` CSV's names)."""
-
-CHANNEL_UNITS = {
-    "z": "m",
-    "x1": "m",
-    "x2": "m",
-    "dx1": "m",
-    "dx2": "m",
-    "s": "m",
-    "a1": "m/s^2",
-    "a2": "m/s^2",
-    "tire_force": "N",
-    "v1": "m/s",
-    "v2": "m/s",
-}
+from ._channels import CHANNELS, COLUMN_ALIASES
 
 MIN_SAMPLES = 20
 """Fewest samples a log may have (the noise estimate and the fit need more)."""

@@ -102,14 +102,15 @@ def _z_noise_terms(u, prob: Problem, J, z_noise: bool):
 
 
 def fit_uncertainty(
-    u, prob: Problem, *, z_noise: bool = True, rj=None, extra_cov_u=None, model_error=True
+    u, prob: Problem, *, z_noise: bool = True, rj=None, extra_cov_u=None, model_error=None
 ) -> dict:
     """Covariances of the fitted physical parameters at ``u``.
 
     Returns {``cov``: sandwich covariance (or the Cramér-Rao one when
     ``z_noise`` is False or no log is driven by its z) plus, when
-    ``model_error``, that of the fit model's own error (`model_error_shift`,
-    as a bias bound in quadrature: outer(delta, delta)), ``cov_cramer_rao``,
+    ``model_error`` (default: as ``z_noise``; both off means measurement noise
+    only), that of the fit model's own error (`model_error_shift`, as a bias
+    bound in quadrature: outer(delta, delta)), ``cov_cramer_rao``,
     ``cov_model`` (that outer product, zeros without ``model_error``),
     ``cov_u``, ``hessian`` (J^T J in u), ``expected_loss`` (the loss expected
     at the truth under the noise model, z-noise included: 1 + sigma_z^2
@@ -130,6 +131,7 @@ def fit_uncertainty(
     cov_u = H_inv @ (H + B) @ H_inv
     if extra_cov_u is not None:
         cov_u = cov_u + extra_cov_u
+    model_error = z_noise if model_error is None else model_error
     du = model_error_shift(u, prob, r, J) if model_error else np.zeros(J.shape[1])
     cov_u = cov_u + np.outer(du, du)
     P = prob.n_params

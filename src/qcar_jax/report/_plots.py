@@ -12,7 +12,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from .._io import save_figure
-from ..identify._logs import CHANNEL_UNITS, Log
+from ..identify._channels import CHANNEL_UNITS
+from ..identify._logs import Log
 from ..identify._result import FitResult, fitted_channels
 
 
