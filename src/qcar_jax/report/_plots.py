@@ -30,7 +30,7 @@ def _pyplot():
 def _plot_exact_sweep(ax, om, r, i: int, ref: float) -> None:
     """Exact sweep on ``ax``, channel ``i``: harmonics 1 and 2, unstable, tire-tension and
     unconverged points."""
-    a = np.hypot(np.asarray(r.harmonics.cos)[:, i, 0], np.asarray(r.harmonics.sin)[:, i, 0])
+    a = np.asarray(r.harmonics.amplitude(1))[:, i]
     conv = np.asarray(r.converged)
     stab = np.asarray(r.stable)
     ax.plot(
@@ -42,7 +42,7 @@ def _plot_exact_sweep(ax, om, r, i: int, ref: float) -> None:
         label="exact (harmonic 1)",
     )
     if r.harmonics.cos.shape[-1] >= 2:
-        a2 = np.hypot(np.asarray(r.harmonics.cos)[:, i, 1], np.asarray(r.harmonics.sin)[:, i, 1])
+        a2 = np.asarray(r.harmonics.amplitude(2))[:, i]
         ax.plot(
             om,
             np.where(conv, a2, np.nan) / ref,
@@ -67,7 +67,7 @@ def _plot_exact_sweep(ax, om, r, i: int, ref: float) -> None:
 def _plot_asymptotic_sweep(ax, om, r, i: int, ref: float) -> None:
     """Asymptotic sweep on ``ax``, channel ``i``: first harmonic, points not valid."""
     H = r.harmonics.cos.shape[-1]
-    a = np.hypot(np.asarray(r.harmonics.cos)[:, i, 0], np.asarray(r.harmonics.sin)[:, i, 0])
+    a = np.asarray(r.harmonics.amplitude(1))[:, i]
     valid = np.asarray(r.valid)
     ax.plot(om, a / ref, "--", color="C2", lw=1.2, label=f"asymptotic (order {H})")
     if (~valid).any():
