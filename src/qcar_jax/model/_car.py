@@ -18,7 +18,7 @@ import numpy as np
 
 from .._arrays import as_float_array
 from .._errors import QcarInputError
-from ._equations import linear_matrices, require_equilibrium
+from ._equations import CONTACTS, linear_matrices, require_equilibrium
 from ._linear import check_about, modal_eigen
 from ._presets import DEFAULT_G, PARAM_NAMES, PRESETS
 
@@ -32,6 +32,12 @@ class QuarterCar(eqx.Module):
     ``-(k1 x1 + mu1 x1^2)``; mu1 > 0 softens the tire in compression), ``g``
     gravity [m/s^2].
 
+    ``contact`` (static, a string, not a parameter): ``"bilateral"`` (default, the paper's
+    model: the tire law acts for every elongation, so the tire may pull the wheel down) or
+    ``"unilateral"`` (a real tire: it pushes but cannot pull; the tire force is zero while
+    the wheel is airborne, x1 > 0). Every solver reads the tire law through
+    `model._equations`, so the option reaches all of them. Changing it recompiles.
+
     Every field is converted to an array, so new values never recompile a jitted
     function, and ``jax.grad``/``jax.vmap`` act on the fields directly. A batch
     of vehicles is a QuarterCar whose fields have a leading axis.
@@ -44,24 +50,38 @@ class QuarterCar(eqx.Module):
     c2: jnp.ndarray = eqx.field(converter=as_float_array)
     mu1: jnp.ndarray = eqx.field(converter=as_float_array)
     g: jnp.ndarray = eqx.field(converter=as_float_array, default=DEFAULT_G)
+    contact: str = eqx.field(static=True, default="bilateral")
+
+    def __check_init__(self):
+        if self.contact not in CONTACTS:
+            raise QcarInputError(
+                f"unknown contact model {self.contact!r}; choose one of {', '.join(CONTACTS)}"
+            )
 
     # -- construction -----------------------------------------------------
     @classmethod
-    def preset(cls, name: str) -> QuarterCar:
+    def preset(cls, name: str, *, contact: str = "bilateral") -> QuarterCar:
         """One of `PRESETS` by name (``passenger``, ``truck``, ``nonlinear-tire``)."""
         if name not in PRESETS:
             raise QcarInputError(
                 f"unknown preset {name!r}; known presets: {', '.join(sorted(PRESETS))}"
             )
-        return cls(**PRESETS[name]["values"])
+        return cls(**PRESETS[name]["values"], contact=contact)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, float], *, base: QuarterCar | None = None) -> QuarterCar:
         """Build from a mapping with keys among `PARAM_NAMES` (unknown keys are an error).
 
         Missing keys are taken from ``base`` if given; otherwise m1..mu1 are
-        required and g defaults to 9.81.
+        required and g defaults to 9.81. An optional ``contact`` key (a string, see the
+        class) sets the contact model; otherwise it is ``base``'s, or bilateral.
         """
+        d = dict(d)
+        contact = d.pop("contact", "bilateral" if base is None else base.contact)
+        if contact not in CONTACTS:
+            raise QcarInputError(
+                f"unknown contact model {contact!r}; choose one of {', '.join(CONTACTS)}"
+            )
         unknown = sorted(set(d) - set(PARAM_NAMES))
         if unknown:
             raise QcarInputError(
@@ -76,7 +96,7 @@ class QuarterCar(eqx.Module):
         missing = [k for k in PARAM_NAMES[:-1] if k not in vals]
         if missing:
             raise QcarInputError(f"missing parameter key(s): {', '.join(missing)}")
-        return cls(**vals)
+        return cls(**vals, contact=contact)
 
     @classmethod
     def from_json(cls, path: str | Path, *, base: QuarterCar | None = None) -> QuarterCar:
@@ -102,7 +122,9 @@ class QuarterCar(eqx.Module):
                 f"{', '.join(map(str, d['fleet']))}); give one vehicle's parameters"
             )
         if isinstance(d.get("params"), dict) and not set(d) & set(PARAM_NAMES):
-            d = d["params"]  # a result document (qcar fit, normal-form)
+            doc, d = d, dict(d["params"])  # a result document (qcar fit, normal-form)
+            if "contact" in doc and "contact" not in d:
+                d["contact"] = doc["contact"]
         return cls.from_dict(d, base=base)
 
     def to_dict(self) -> dict[str, float]:
@@ -110,10 +132,15 @@ class QuarterCar(eqx.Module):
         return {k: float(np.asarray(getattr(self, k))) for k in PARAM_NAMES}
 
     def replace(self, **kw) -> QuarterCar:
-        """A copy with some fields replaced."""
+        """A copy with some fields replaced (``contact`` too); the contact model is kept."""
         d = {k: getattr(self, k) for k in PARAM_NAMES}
+        d["contact"] = self.contact
         d.update(kw)
         return QuarterCar(**d)
+
+    def with_contact(self, contact: str) -> QuarterCar:
+        """The same vehicle with another contact model (``"bilateral"``, ``"unilateral"``)."""
+        return self.replace(contact=contact)
 
     # -- derived quantities (pure functions of the fields) ----------------
     @property

@@ -61,42 +61,84 @@ def require_equilibrium(car: QuarterCar):
 # the tire law (the single place where the tire force and its stiffness are defined)
 
 
+#: the contact models (`QuarterCar.contact`): ``"bilateral"`` (the paper's: the tire law
+#: acts for every x1, so the tire may pull, default) and ``"unilateral"`` (the tire pushes
+#: but cannot pull: no force while the wheel is airborne, x1 > 0)
+CONTACTS = ("bilateral", "unilateral")
+#: the hint of every warning about tire tension under the bilateral model
+LIFT_OFF_HINT = (
+    "a real tire would lift off the road there; use the unilateral contact model "
+    "(contact='unilateral', --contact unilateral)"
+)
+
+
+def is_unilateral(car) -> bool:
+    """True for the unilateral contact model (a static, Python-level property of the car)."""
+    return getattr(car, "contact", "bilateral") == "unilateral"
+
+
+def in_contact(car: QuarterCar, x1):
+    """True where the tire touches the road: x1 <= 0 (always True for the bilateral model)."""
+    if is_unilateral(car):
+        return x1 <= 0
+    return jnp.ones(jnp.shape(x1), dtype=bool)
+
+
 def tire_force(car: QuarterCar, x1):
-    """Total tire load F_t = -(k1 x1 + mu1 x1^2) [N] at tire elongation x1 [m].
+    """Total tire load F_t [N] at tire elongation x1 [m]: -(k1 x1 + mu1 x1^2).
 
     Compression positive ((m1+m2) g at rest); the force the tire exerts on the wheel is +F_t.
+    With ``car.contact == "unilateral"`` the law holds for x1 <= 0 and F_t = 0 while the
+    wheel is airborne (x1 > 0, the gap to the road): F_t(min(x1, 0)). The force is
+    continuous at x1 = 0; only its derivative jumps there.
     """
+    if is_unilateral(car):
+        x1 = jnp.minimum(x1, 0.0)
     return -(car.k1 * x1 + car.mu1 * x1**2)
 
 
 def tangent_tire_stiffness(car: QuarterCar, x1):
-    """Tangent tire stiffness -dF_t/dx1 = k1 + 2 mu1 x1 [N/m] at tire elongation x1 [m].
+    """Tangent tire stiffness -dF_t/dx1 = k1 + 2 mu1 x1 [N/m] at tire elongation x1 [m]
+    (0 in flight, x1 > 0, for the unilateral model).
 
     At the static equilibrium x1s it equals kappa = sqrt(k1^2 - 4 mu1 W).
     """
-    return car.k1 + 2.0 * car.mu1 * x1
+    kt = car.k1 + 2.0 * car.mu1 * x1
+    if is_unilateral(car):
+        kt = jnp.where(x1 <= 0, kt, 0.0)
+    return kt
 
 
 def tire_potential(car: QuarterCar, x1):
-    """Tire potential energy k1 x1^2/2 + mu1 x1^3/3 [J] (zero at the unstretched tire)."""
+    """Tire potential energy k1 x1^2/2 + mu1 x1^3/3 [J] (zero at the unstretched tire, and
+    zero in flight for the unilateral model)."""
+    if is_unilateral(car):
+        x1 = jnp.minimum(x1, 0.0)
     return 0.5 * car.k1 * x1**2 + car.mu1 * x1**3 / 3.0
 
 
-def tire_increment(kappa, mu1, xi1):
+def tire_increment(kappa, mu1, xi1, gap=None):
     """The tire law about the static equilibrium: F_t(x1s) - F_t(x1s + xi1) = kappa xi1 +
     mu1 xi1^2 [N], the restoring force increment for xi1 = x1 - x1s [m].
 
     ``kappa`` is the tangent stiffness at x1s (`QuarterCar.static_equilibrium`). Free of the
     cancellation of the static load W; also valid in z0-scaled coordinates (xi1 = z0 u,
-    mu1 -> mu1 z0, force / z0).
+    mu1 -> mu1 z0, force / z0). ``gap``: the lift-off increment -x1s (> 0; -x1s / z0 when
+    scaled) for the unilateral model, beyond which the tire force is zero, i.e. the
+    increment stays at its lift-off value W = F_t(x1s); None for the bilateral model.
     """
+    if gap is not None:
+        xi1 = jnp.minimum(xi1, gap)
     return kappa * xi1 + mu1 * xi1**2
 
 
-def tire_increment_stiffness(kappa, mu1, xi1):
+def tire_increment_stiffness(kappa, mu1, xi1, gap=None):
     """d/dxi1 of `tire_increment`: kappa + 2 mu1 xi1 [N/m] = `tangent_tire_stiffness` at
-    x1s + xi1 (in z0-scaled coordinates likewise, with mu1 -> mu1 z0)."""
-    return kappa + 2.0 * mu1 * xi1
+    x1s + xi1 (in z0-scaled coordinates likewise, with mu1 -> mu1 z0); 0 beyond ``gap``."""
+    kt = kappa + 2.0 * mu1 * xi1
+    if gap is not None:
+        kt = jnp.where(xi1 <= gap, kt, 0.0)
+    return kt
 
 
 # ---------------------------------------------------------------------------
