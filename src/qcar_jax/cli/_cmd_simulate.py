@@ -22,7 +22,9 @@ def register(sub) -> None:
             "equilibrium at rest. CSV columns: t [s], z [m], x1 [m] tire elongation, x2 [m] "
             "sprung mass (both from the unstretched springs), v1, v2 [m/s] their derivatives, "
             "a1 [m/s^2] absolute wheel acceleration, a2 [m/s^2], tire_force [N] (compression "
-            "positive), suspension_deflection [m] (zero at rest)."
+            "positive), suspension_deflection [m] (zero at rest); with --contact unilateral "
+            "a last column contact (1 in contact, 0 airborne), lift-offs and touchdowns "
+            "located by root finding, and a contact summary on stderr."
         ),
     )
     p.add_argument(
@@ -49,6 +51,20 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--max-steps", type=int, default=2**18, help="solver step limit (default 262144)"
+    )
+    p.add_argument(
+        "--max-switches",
+        type=int,
+        default=4096,
+        help="--contact unilateral: limit on lift-offs plus touchdowns (default 4096); "
+        "--max-steps then bounds each contact phase",
+    )
+    p.add_argument(
+        "--summary",
+        metavar="FILE.json",
+        default=None,
+        help="also write the flags and the contact summary (airborne fraction, flights, "
+        "longest flight [s], largest gap [m], peak touchdown load [N]) as JSON",
     )
     p.add_argument("--plot", metavar="FILE.png", default=None, help="also draw the channels")
     add_vehicle_args(p)

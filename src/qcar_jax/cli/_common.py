@@ -121,6 +121,11 @@ def finite_float(text: str) -> float:
     return x
 
 
+#: the values of ``--contact`` (= `qcar_jax.model._equations.CONTACTS`, spelled out here
+#: because this module imports no JAX)
+CONTACT_CHOICES = ("bilateral", "unilateral")
+
+
 def add_vehicle_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group(
         "vehicle",
@@ -147,6 +152,15 @@ def add_vehicle_args(p: argparse.ArgumentParser) -> None:
         ("g", "gravity [m/s^2] (default 9.81)"),
     ):
         g.add_argument(f"--{name}", type=finite_float, default=None, help=desc)
+    g.add_argument(
+        "--contact",
+        choices=CONTACT_CHOICES,
+        default=None,
+        help="tire contact model: bilateral (the paper's; the tire law acts for every "
+        "elongation, so the tire may pull the wheel to the road) or unilateral (a real "
+        "tire: it pushes but cannot pull, zero force while the wheel is airborne, x1 > 0). "
+        'Default: the --params file\'s "contact" if it has one, else bilateral',
+    )
 
 
 def add_output_args(p: argparse.ArgumentParser, default_out: str = "-") -> None:

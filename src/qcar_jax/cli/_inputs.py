@@ -8,7 +8,8 @@ from ..model._roads import parse_road
 
 
 def vehicle_from_args(args):
-    """The validated `QuarterCar` described by the vehicle options."""
+    """The validated `QuarterCar` described by the vehicle options (``--contact`` overrides
+    a params file's ``contact``)."""
     if args.preset is not None and args.params is not None:
         raise QcarInputError("give either --preset or --params, not both")
     if args.params is not None:
@@ -20,6 +21,9 @@ def vehicle_from_args(args):
         for k in ("m1", "m2", "k1", "k2", "c2", "mu1", "g")
         if getattr(args, k, None) is not None
     }
+    contact = getattr(args, "contact", None)
+    if contact is not None:
+        over["contact"] = contact
     if over:
         car = car.replace(**over)
     return validate(car)

@@ -84,6 +84,13 @@ def in_contact(car: QuarterCar, x1):
     return jnp.ones(jnp.shape(x1), dtype=bool)
 
 
+def tire_law(car: QuarterCar, x1):
+    """The tire law itself, -(k1 x1 + mu1 x1^2) [N] at elongation x1 [m], for every x1
+    whatever the contact model: the contact phase's smooth field, extended past lift-off
+    (what an event-located integration uses up to the located switch)."""
+    return -(car.k1 * x1 + car.mu1 * x1**2)
+
+
 def tire_force(car: QuarterCar, x1):
     """Total tire load F_t [N] at tire elongation x1 [m]: -(k1 x1 + mu1 x1^2).
 
@@ -94,7 +101,7 @@ def tire_force(car: QuarterCar, x1):
     """
     if is_unilateral(car):
         x1 = jnp.minimum(x1, 0.0)
-    return -(car.k1 * x1 + car.mu1 * x1**2)
+    return tire_law(car, x1)
 
 
 def tangent_tire_stiffness(car: QuarterCar, x1):
@@ -179,6 +186,19 @@ def accelerations(car: QuarterCar, xb1, x2, vb1, v2, z):
     """Absolute accelerations (xb1'', x2'') [m/s^2] for road height z [m]."""
     fs = car.k2 * (x2 - xb1) + car.c2 * (v2 - vb1)
     return (fs + tire_force(car, xb1 - z)) / car.m1 - car.g, -fs / car.m2 - car.g
+
+
+def mode_accelerations(car: QuarterCar, xb1, x2, vb1, v2, z, airborne):
+    """Absolute accelerations (xb1'', x2'') [m/s^2] in one contact mode, smoothly extended:
+    the tire law (`tire_law`) for every x1 in contact (``airborne`` False), no tire force
+    in flight (``airborne`` True), whatever the sign of x1 = xb1 - z [m].
+
+    Each mode's field is a polynomial in the state, so a step that an event (x1 = 0)
+    ends inside keeps the solver's order up to the located switch; the two fields agree
+    at x1 = 0, where the unilateral tire force is continuous."""
+    fs = car.k2 * (x2 - xb1) + car.c2 * (v2 - vb1)
+    ft = jnp.where(airborne, 0.0, tire_law(car, xb1 - z))
+    return (fs + ft) / car.m1 - car.g, -fs / car.m2 - car.g
 
 
 def vector_field(t, y, args):
