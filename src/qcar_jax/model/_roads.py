@@ -72,6 +72,12 @@ class AbstractRoad(eqx.Module):
         """Ground height z(t) [m]."""
         return self(t)[0]
 
+    def breakpoints(self) -> tuple:
+        """Times [s] where the input changes character (a bump's start and end): the
+        adaptive integrator ends a step on each, so it can never step over a short event
+        from rest. Empty for smooth inputs."""
+        return ()
+
 
 Road = AbstractRoad
 """The name users know for `AbstractRoad` (``isinstance(road, qcar_jax.Road)``)."""
@@ -117,6 +123,9 @@ class Bump(AbstractRoad):
 
     def duration(self):
         return float(self.start + self.length / self.speed)
+
+    def breakpoints(self):
+        return (self.start, self.start + self.length / self.speed)
 
 
 @final

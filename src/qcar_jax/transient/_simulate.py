@@ -198,7 +198,7 @@ def simulate(
     ts = jnp.asarray(ts, dtype=float)
     opts = _SolveOptions(
         solver=solver or diffrax.Tsit5(),
-        controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        controller=_controller(road, rtol, atol),
         adjoint=adjoint or diffrax.RecursiveCheckpointAdjoint(),
         max_steps=max_steps,
         throw=throw,
@@ -208,6 +208,14 @@ def simulate(
     return _simulate(
         car, road, jnp.asarray(t0, dtype=float), jnp.asarray(t1, dtype=float), ts, y0, opts
     )
+
+
+def _controller(road: Road, rtol, atol) -> diffrax.PIDController:
+    """The step-size controller: steps end on the road's breakpoints (a bump's start and
+    end), so a short bump is never stepped over from rest."""
+    bps = road.breakpoints()
+    jump = None if not bps else jnp.stack([jnp.asarray(b, dtype=float) for b in bps])
+    return diffrax.PIDController(rtol=rtol, atol=atol, jump_ts=jump)
 
 
 class _SolveOptions(eqx.Module):
