@@ -4,9 +4,11 @@ The log: the passenger car on a chirp z0 = 5 mm, 0.5-20 Hz, 1 % noise (of
 each channel's standard deviation) on z, x1, x2, a1, a2. Fits start 30 % off
 (k1, c2 high; k2, mu1 low). Measured in one run:
 
-1. the fit from x1, x2, a1, a2 and z (time including compilation; errors
-   against the truth; reported standard errors, Cramér-Rao bound, k1-mu1
-   correlation) and from a1, a2 and z alone;
+1. the plain (bias-corrected) fit from x1, x2, a1, a2 and z (time including
+   compilation; errors against the truth; reported standard errors, Cramér-Rao
+   bound, k1-mu1 correlation) and from a1, a2 and z alone; then the same two with
+   the errors-in-variables estimator (the default), beside the joint Cramér-Rao
+   bound (keys ``eiv_*``, ``*_cramer_rao_joint``);
 2. the cost of one residual Jacobian with the lean RK4 model (forward mode)
    against Diffrax (forward-mode adjoint), and of a loss gradient by reverse
    mode (RK4 scan; Diffrax RecursiveCheckpointAdjoint): the choice of adjoint;
@@ -162,10 +164,19 @@ def main():
         f"{time.perf_counter() - t0:.1f} s (not timed below)"
     )
 
-    # 1. the fits (first call: includes compilation)
-    resA, tA = timed(q.fit, car, log, init=start)
-    resA2, tA2 = timed(q.fit, car, log, init=start)  # compiled
-    resB, tB = timed(q.fit, car, acc, init=start)
+    # 1. the fits (first call: includes compilation); plain (bias-corrected) as before
+    resA, tA = timed(q.fit, car, log, init=start, estimator="plain")
+    resA2, tA2 = timed(q.fit, car, log, init=start, estimator="plain")  # compiled
+    resB, tB = timed(q.fit, car, acc, init=start, estimator="plain")
+    # the errors-in-variables fit (the profile estimated jointly), same log and start
+    resE, tE = timed(q.fit, car, log, init=start, estimator="eiv")
+    resE2, tE2 = timed(q.fit, car, log, init=start, estimator="eiv")
+    resEB, tEB = timed(q.fit, car, acc, init=start, estimator="eiv")
+    sE, sEB = summarize(resE, car), summarize(resEB, car)
+    joint = {n: resE.stderr_cramer_rao_joint[n] / float(getattr(car, n)) for n in NAMES}
+    jointB = {n: resEB.stderr_cramer_rao_joint[n] / float(getattr(car, n)) for n in NAMES}
+    corrE = np.asarray(resE.correlation)[0, 3]
+    corrEB = np.asarray(resEB.correlation)[0, 3]
     sA, sB = summarize(resA, car), summarize(resB, car)
     corrA = np.asarray(resA.correlation)[0, 3]
     corrB = np.asarray(resB.correlation)[0, 3]
@@ -194,6 +205,18 @@ def main():
             f"{d['z_score']:12.2f}"
         )
     print(f"k1-mu1 correlation {corrB:.4f}; time {tB:.2f} s; warnings: {resB.warnings}")
+    for label, sx, jx, cx, tx, rx in (
+        ("x1, x2, a1, a2, z", sE, joint, corrE, (tE, tE2), resE),
+        ("a1, a2, z alone", sEB, jointB, corrEB, (tEB,), resEB),
+    ):
+        print(f"\nerrors-in-variables fit from {label}, {rx.iterations} iterations")
+        print(
+            f"{'':6s}{'rel error':>12s}{'rel stderr':>12s}{'joint bound':>12s}{'err/stderr':>12s}"
+        )
+        for n in NAMES:
+            d = sx[n]
+            print(f"{n:6s}{d['rel_err']:12.2e}{d['rel_se']:12.2e}{jx[n]:12.2e}{d['z_score']:12.2f}")
+        print(f"k1-mu1 correlation {cx:.4f}; time {', '.join(f'{v:.2f}' for v in tx)} s")
     targets = {
         "k1_k2_c2_within_0.05pc": all(abs(sA[n]["rel_err"]) < 5e-4 for n in ("k1", "k2", "c2")),
         "mu1_within_0.5pc": abs(sA["mu1"]["rel_err"]) < 5e-3,
@@ -241,8 +264,8 @@ def main():
 
     # 3. scipy baseline on a 2 s log, against qcar_jax on the same log
     short, _, _ = make_log(car, SCIPY_LOG_S, ("x1", "x2", "a1", "a2"), seed=2)
-    resS, tS_jax_first = timed(q.fit, car, short, init=start)
-    resS, tS_jax = timed(q.fit, car, short, init=start)
+    resS, tS_jax_first = timed(q.fit, car, short, init=start, estimator="plain")
+    resS, tS_jax = timed(q.fit, car, short, init=start, estimator="plain")
     (sp, nfev), tS_scipy = timed(scipy_fit, car, short, start)
     se = resS.stderr
     # equal accuracy: compare with the uncorrected optimum (scipy has no EIV correction)
@@ -296,6 +319,18 @@ def main():
         "scipy_minus_qcar_max_stderr": max(abs(v) for v in dev_raw.values()),
         "scipy_log_s": SCIPY_LOG_S,
         "targets_met": all(targets.values()),
+        "eiv_fit_20s_incl_compile_s": round(tE, 3),
+        "eiv_fit_20s_compiled_s": round(tE2, 3),
+        "eiv_fit_acc_only_s": round(tEB, 3),
+        "eiv_iterations": resE.iterations,
+        "eiv_speedup_vs_scipy_20s_incl_compile": scipy_20s / tE,
+        **{f"eiv_{n}_rel_err": sE[n]["rel_err"] for n in NAMES},
+        **{f"eiv_{n}_rel_stderr": sE[n]["rel_se"] for n in NAMES},
+        **{f"{n}_rel_stderr_cramer_rao_joint": joint[n] for n in NAMES},
+        "eiv_k1_mu1_corr": corrE,
+        **{f"acc_only_eiv_{n}_rel_stderr": sEB[n]["rel_se"] for n in NAMES},
+        **{f"acc_only_{n}_rel_stderr_cramer_rao_joint": jointB[n] for n in NAMES},
+        "acc_only_eiv_k1_mu1_corr": corrEB,
     }
     print(json.dumps(out))
 

@@ -244,6 +244,7 @@ def test_optimizers_agree(passenger, clean):
         init={n: v * 1.02 / OFF[n] for n, v in _start(passenger).items()},
         optimizer=optax.adam(1e-3),
         steps=5,
+        estimator="plain",  # the iteration count of the optax stage alone (EIV adds its own)
     )
     assert sgd.iterations == 5 and sgd.optimizer == "GradientTransformationExtraArgs"
 

@@ -54,10 +54,19 @@ def _add_fit_options(p) -> None:
     )
     p.add_argument(
         "--optimizer",
-        choices=("lm", "adam", "gn"),
+        choices=("lm", "lbfgs", "adam", "gn"),
         default="lm",
-        help="lm: Levenberg-Marquardt (default); adam: optax Adam with a warm-up/"
-        "cosine schedule; gn: optimistix Gauss-Newton",
+        help="lm: Levenberg-Marquardt (default); lbfgs: optax L-BFGS with a zoom line "
+        "search, Gauss-Newton preconditioned, one compiled loop; adam: optax Adam with a "
+        "warm-up/cosine schedule; gn: optimistix Gauss-Newton",
+    )
+    p.add_argument(
+        "--estimator",
+        choices=("eiv", "plain"),
+        default="eiv",
+        help="eiv (default): errors in variables, the true ground profile estimated jointly "
+        "with the parameters (standard errors at the joint Cramer-Rao bound); plain: least "
+        "squares driven by the measured z, bias-corrected to first order",
     )
     p.add_argument(
         "--steps",
@@ -69,7 +78,8 @@ def _add_fit_options(p) -> None:
         "--plot",
         metavar="FILE.png",
         default=None,
-        help="draw measured against fitted channels and the residuals",
+        help="draw measured against fitted channels and the residuals (eiv: and the "
+        "estimated ground profile against the measured one)",
     )
 
 

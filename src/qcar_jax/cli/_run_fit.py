@@ -172,6 +172,7 @@ def _run_fit(args, car, logs, fit_names, init, road, t0) -> None:
             substeps=args.substeps,
             integrator=args.integrator,
             z_noise=not args.no_z_noise,
+            estimator=getattr(args, "estimator", "eiv"),
             same_vehicle=args.same_vehicle,
             callback=cb,
             checkpoint=args.checkpoint,

@@ -20,13 +20,23 @@ import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
 from .._checks import warn_if_float32
 from .._errors import QcarInputError
 from ..model._car import QuarterCar
+from ..model._equations import LIFT_OFF_HINT, is_unilateral
 from ._checkpoint import load_checkpoint, save_checkpoint
+from ._eiv import (
+    eiv_solve,
+    eiv_uncertainty,
+    inverse_information,
+    joint_information,
+    profile_logs,
+    stage_uncertainty,
+)
 from ._logs import Log, check_same_vehicle
 from ._optimizers import default_adam, is_optax, optimizer_name, run_least_squares, run_optax
 from ._problem import (
@@ -38,10 +48,11 @@ from ._problem import (
     n_used,
     parse_fit_names,
     replace,
+    simulate_log,
     start_car,
 )
 from ._result import FitResult, make_result
-from ._uncertainty import apply_bias_correction, fit_uncertainty
+from ._uncertainty import apply_bias_correction, fit_uncertainty, identifiability_warnings
 
 CONTINUATION = (1 / 8, 1 / 4, 1 / 2)
 """Fractions of each log fitted in turn before the whole (``continuation``)."""
@@ -53,6 +64,7 @@ class _Solver:
 
     optimizer: object
     steps: int
+    correct: bool
     xtol: float
     ftol: float
     callback: Callable[[int, float], None] | None
@@ -178,7 +190,9 @@ def _start_unknowns(prob: Problem, ckpt, logs, start, warnings):
     return _safe_start(prob, u0, start, warnings)
 
 
-def _optimize(solver: _Solver, prob, u0, ckpt, continuation, z_noise, warnings):
+def _optimize(
+    solver: _Solver, prob, u0, ckpt, continuation, z_noise, warnings, uncertainty=fit_uncertainty
+):
     """Run the optimizer (continuation as asked; with ``"auto"``, repeated with
     continuation after a poor direct fit, keeping the better). Returns
     (u, r, J, unc, converged, iterations)."""
@@ -188,7 +202,7 @@ def _optimize(solver: _Solver, prob, u0, ckpt, continuation, z_noise, warnings):
         stage0, it0 = (0 if continuation is True else len(CONTINUATION)), 0
     u, total_it, converged = solver.run(prob, np.asarray(u0), it0, stage0)
     r, J = evaluate(u, prob)
-    unc = fit_uncertainty(u, prob, z_noise=z_noise, rj=(r, J))
+    unc = uncertainty(u, prob, z_noise=z_noise, rj=(r, J))
     nu = n_used(prob)
     loss = float(r @ r) / nu
     misfit = not np.isfinite(loss) or loss > 2.0 * unc["expected_loss"] + 1.0
@@ -199,7 +213,7 @@ def _optimize(solver: _Solver, prob, u0, ckpt, continuation, z_noise, warnings):
         loss2 = float(r2 @ r2) / nu
         if np.isfinite(loss2) and not loss2 >= loss:
             u, r, J, converged = u2, r2, J2, conv2
-            unc = fit_uncertainty(u, prob, z_noise=z_noise, rj=(r, J))
+            unc = uncertainty(u, prob, z_noise=z_noise, rj=(r, J))
             warnings.append(
                 "the direct fit from the start did not converge to a good fit; "
                 "the fit was repeated with continuation on log length"
@@ -259,7 +273,7 @@ def initial_state_shift(prob: Problem, u, cov_u):
     return float(np.max(np.abs(step[:P]) / se)), big, ub
 
 
-def _auto_initial_state(solver, prob, fitted, z_noise, warnings):
+def _auto_initial_state(solver, prob, fitted, z_noise, warnings, uncertainty=fit_uncertainty):
     """``fitted`` = (u, r, J, unc, converged, iterations) of ``prob`` (initial
     state not fitted); if it converged and freeing the initial states would move a parameter by
     more than `INITIAL_STATE_SHIFT` standard errors (`initial_state_shift`), the
@@ -272,7 +286,7 @@ def _auto_initial_state(solver, prob, fitted, z_noise, warnings):
         return prob, fitted
     u2, it2, conv2 = solver.run(big, ub, its, len(CONTINUATION))
     r2, J2 = evaluate(u2, big)
-    unc2 = fit_uncertainty(u2, big, z_noise=z_noise, rj=(r2, J2))
+    unc2 = uncertainty(u2, big, z_noise=z_noise, rj=(r2, J2))
     warnings.append(
         "the log does not start at rest in static equilibrium (fitting its initial state "
         f"moves the parameters by up to {shift:.3g} standard errors): its initial state was "
@@ -298,6 +312,76 @@ def _final_warnings(r, loss, unc, converged, steps, warnings) -> None:
             "dynamics, a local minimum) or the noise levels are too small; the standard "
             "errors assume a good fit"
         )
+
+
+ESTIMATORS = ("eiv", "plain")
+"""``"eiv"``: errors in variables, the profile estimated jointly (`qcar_jax.identify._eiv`);
+``"plain"``: least squares driven by the measured z, bias-corrected to first order."""
+
+
+def _check_estimator(estimator) -> str:
+    if estimator not in ESTIMATORS:
+        raise QcarInputError(f"estimator {estimator!r}: use 'eiv' or 'plain'")
+    return estimator
+
+
+@eqx.filter_jit
+def _tire_elongation(prob: Problem, u, k: int):
+    """x1 = xb1 - z (N,) [m] of the model of log ``k`` at ``u``."""
+    car, per = prob.unpack(u)
+    ys, zs = simulate_log(prob, car, per[k][0], k)
+    return ys[:, 0] - zs
+
+
+def tension_warning(prob: Problem, u) -> str | None:
+    """A warning when the fitted bilateral model's tire is in tension (x1 > 0) on some
+    sample of a log: the data show contact loss (`LIFT_OFF_HINT`); None otherwise (and
+    always for the unilateral model)."""
+    if is_unilateral(prob.car):
+        return None
+    worst, t_at = 0.0, None
+    for k, lg in enumerate(prob.logs):
+        x1 = np.asarray(_tire_elongation(prob, jnp.asarray(u, dtype=float), k))
+        x1 = x1[np.asarray(lg.weight) > 0]
+        if x1.size and np.nanmax(x1) > worst:
+            worst, t_at = float(np.nanmax(x1)), float(np.asarray(lg.t)[int(np.nanargmax(x1))])
+    if t_at is None:
+        return None
+    return (
+        f"the fitted model's tire is in tension (x1 up to {worst:.3g} m, first peak at "
+        f"t = {t_at:.6g} s): the data show contact loss; {LIFT_OFF_HINT}"
+    )
+
+
+def _eiv_stage(prob, u, unc0, conv, its, steps, callback, warnings):
+    """The errors-in-variables fit from the plain optimum ``u`` (``unc0``: its
+    `stage_uncertainty`): (u, r, J, unc, converged, iterations, problem driven by the
+    estimated profile, profile {log index: zeta})."""
+    same = "u" in unc0 and np.array_equal(unc0["u"], np.asarray(u, dtype=float))
+    first = unc0.get("terms") if same else None
+    sol = eiv_solve(prob, u, steps=steps, callback=callback, it0=its, first=first)
+    if not sol["converged"]:
+        warnings.append(
+            f"the errors-in-variables fit did not converge in {sol['iterations']} steps"
+        )
+    unc = eiv_uncertainty(sol, identifiability_warnings)
+    r = sol["r"]
+    pz = sol["problem"]
+    loss_joint = (float(r @ r) + sum(float(v @ v) for v in sol["s"].values())) / n_used(pz)
+    unc["loss"] = loss_joint
+    its2 = its + sol["iterations"]
+    return sol["u"], r, sol["J"], unc, conv and sol["converged"], its2, pz, sol["zeta"]
+
+
+def _plain_joint_bound(prob, u, r, J, unc) -> None:
+    """Add the joint Cramér-Rao bound at the plain optimum to ``unc`` (``cov_joint``)."""
+    if not profile_logs(prob) or not np.all(np.isfinite(r)):
+        return
+    S = joint_information(prob, u, r, J).S
+    P = prob.n_params
+    car, _ = prob.unpack(jnp.asarray(u))
+    D = np.asarray(prob.transform.scales(car))
+    unc["cov_joint"] = inverse_information(S)[:P, :P] * np.outer(D, D)
 
 
 def _setup(car, logs, fit, init, same_vehicle, checkpoint, resume, options):
@@ -340,6 +424,7 @@ def fit(
     xtol: float = 1e-10,
     ftol: float = 1e-13,
     bias_correction: bool = True,
+    estimator: str = "eiv",
 ) -> FitResult:
     """Fit parameters of ``car`` to one or more logs of one vehicle.
 
@@ -348,8 +433,8 @@ def fit(
             and (unless ``init``) the start of the fitted ones.
         logs: one `Log` or several of the same vehicle (they share the parameters;
             each keeps its own initial state and offsets).
-        fit: names among k1, k2, c2, mu1 (default all four), or "k1,mu1".
-        init: start values {name: value} (or a QuarterCar) overriding ``car``.
+        fit: names among k1, k2, c2, mu1 (default all four), or "k1,mu1"; init: start
+            values {name: value} (or a QuarterCar) overriding ``car``.
         optimizer: ``"lm"`` (built-in Levenberg-Marquardt, default), ``"adam"``
             (`default_adam`), any ``optax.GradientTransformation``, or any optimistix
             least-squares solver (e.g. ``optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10)``).
@@ -360,44 +445,69 @@ def fit(
             fitted when freeing it would move a parameter by more than 0.5 standard
             errors, `initial_state_shift`, with a warning); fit_offsets: also a constant
             offset per log and channel.
-        substeps: RK4 steps per sample interval (default `auto_substeps`);
-            integrator: ``"rk4"`` (lean scan, default) or ``"diffrax"``.
+        substeps: RK4 steps per sample interval (default `auto_substeps`); integrator:
+            ``"rk4"`` (default) or ``"diffrax"`` (plain estimator only).
         continuation: fit growing prefixes of the logs (1/8, 1/4, 1/2) before the
             whole (robust to a poor start on long logs). ``"auto"`` (default): fit
             directly, and repeat with continuation if that does not converge to a
             loss near the one the noise levels predict; True: always; False: never.
-        z_noise: account for the noise of the measured z (sandwich estimator,
-            `qcar_jax.identify._uncertainty`; logs driven by z) and for the fit
-            model's own error (`stderr_model`) in the standard errors; False:
-            measurement noise only.
-        same_vehicle: fit logs that name different vehicles as one anyway.
-        bias_correction: remove the first-order errors-in-variables bias due to
-            the noise of z (`qcar_jax.identify._uncertainty.input_noise_bias`).
-        callback: ``callback(iteration, loss)`` after each iteration.
-        checkpoint: file (.npz) to save the iterate to, atomically, as it goes;
-            ``resume=True`` starts from it. xtol, ftol: LM convergence tolerances.
+            same_vehicle: fit logs that name different vehicles as one anyway.
+        z_noise: account for the noise of the measured z (logs driven by z) and for the
+            fit model's own error (`stderr_model`); False: measurement noise only.
+        bias_correction: (plain) remove the first-order bias due to the noise of z
+            (`qcar_jax.identify._uncertainty.input_noise_bias`).
+        estimator: ``"eiv"`` (default; errors in variables: the true profile estimated
+            jointly, `qcar_jax.identify._eiv`; as plain where no log is driven by a noisy
+            z) or ``"plain"`` (driven by the measured z, ``bias_correction``).
+        callback: ``callback(iteration, loss)``; checkpoint: file (.npz) to save the
+            iterate to as it goes (``resume=True`` starts from it); xtol, ftol: LM tolerances.
 
-    Raises `QcarInputError` for bad input, including a start whose simulation
-    escapes the tire's potential well even after retrying from a smaller mu1.
+    Raises `QcarInputError` for bad input, including a start whose simulation escapes
+    the tire's potential well even after retrying from a smaller mu1.
     """
     t_start = time.perf_counter()
-    fis = _check_initial_state(fit_initial_state)
+    fis, _ = _check_initial_state(fit_initial_state), _check_estimator(estimator)
     options = dict(roads=roads, fit_initial_state=fis is True, fit_offsets=fit_offsets)
     options |= dict(substeps=substeps, integrator=integrator)
     logs, prob, u0, ckpt, warnings = _setup(
         car, logs, fit, init, same_vehicle, checkpoint, resume, options
     )
     name, steps = optimizer_name(optimizer), _check_steps(steps, optimizer)
-    solver = _Solver(optimizer, steps, xtol, ftol, callback, checkpoint, prob.fit, logs)
-    fitted = _optimize(solver, prob, u0, ckpt, continuation, z_noise, warnings)
-    if fis == "auto":
-        prob, fitted = _auto_initial_state(solver, prob, fitted, z_noise, warnings)
-    u, r, J, unc, conv, its = fitted
     correct = bias_correction and z_noise
-    u, r, J, unc, bias = apply_bias_correction(u, prob, r, J, unc, correct, warnings)
-    _final_warnings(r, float(r @ r) / n_used(prob), unc, conv, steps, warnings)
+    solver = _Solver(optimizer, steps, correct, xtol, ftol, callback, checkpoint, prob.fit, logs)
+    job = (continuation, z_noise, fis, estimator == "eiv" and integrator == "rk4", callback)
+    u, prob, r, unc, conv, its, warnings, bias, prof, est = _run(
+        solver, prob, u0, ckpt, job, warnings
+    )
     seconds, names = time.perf_counter() - t_start, [lg.name for lg in logs]
-    return make_result(u, prob, r, unc, conv, its, seconds, warnings, name, names, bias)
+    return make_result(u, prob, r, unc, conv, its, seconds, warnings, name, names, bias, est, prof)
+
+
+def _run(solver: _Solver, prob, u0, ckpt, job, warnings):
+    """The optimisation and the uncertainty of `fit` (``job`` = (continuation, z_noise,
+    fit_initial_state, eiv, bias correction, callback)): the plain fit, then the EIV fit
+    from its optimum or the bias correction; the final warnings."""
+    continuation, z_noise, fis, eiv, callback = job
+    eiv = eiv and z_noise and bool(profile_logs(prob))
+    unc_fn = stage_uncertainty if eiv else fit_uncertainty
+    fitted = _optimize(solver, prob, u0, ckpt, continuation, z_noise, warnings, unc_fn)
+    if fis == "auto":
+        prob, fitted = _auto_initial_state(solver, prob, fitted, z_noise, warnings, unc_fn)
+    u, r, J, unc, conv, its = fitted
+    bias, profile = None, None
+    if eiv:
+        u, r, J, unc, conv, its, prob, profile = _eiv_stage(
+            prob, u, unc, conv, its, solver.steps, callback, warnings
+        )
+    else:
+        u, r, J, unc, bias = apply_bias_correction(u, prob, r, J, unc, solver.correct, warnings)
+        _plain_joint_bound(prob, u, r, J, unc)
+    loss = unc.get("loss", float(r @ r) / n_used(prob))
+    _final_warnings(r, loss, unc, conv, solver.steps, warnings)
+    lift = tension_warning(prob, u) if np.all(np.isfinite(r)) else None
+    if lift:
+        warnings.append(lift)
+    return u, prob, r, unc, conv, its, warnings, bias, profile, ESTIMATORS[0 if eiv else 1]
 
 
 __all__ = ["fit"]

@@ -93,32 +93,41 @@ def ground_velocity(t, z, n_valid, road: Road | None, ground: str = "spline"):
     return jax.vmap(lambda s: road(s)[1])(t)
 
 
-def integrate_rk4(car: QuarterCar, y0, t, zst, substeps: int):
-    """Classical RK4 of the equations of motion in absolute coordinates
-    y = (xb1, x2, vb1, v2), ``substeps`` steps per sample interval, with the
-    ground height at the stage times from `stage_inputs`. Returns (N, 4)."""
+def rk4_interval(car: QuarterCar, y, h, zrow, substeps: int):
+    """The state (4,) one sample interval of width ``h`` [s] after ``y`` (4,): ``substeps``
+    classical RK4 steps with the ground height ``zrow`` (2 substeps + 1,) at the stage
+    times of `stage_inputs`. The fit model's step map (its tangent is the errors-in-variables
+    fit's linear model, `qcar_jax.identify._eiv`)."""
 
     def f(y, zz):
         a1, a2 = accelerations(car, y[0], y[1], y[2], y[3], zz)
         return jnp.stack([y[2], y[3], a1, a2])
 
+    dt = h / substeps
+
+    def rk4(j, y):
+        zA, zM, zB = zrow[2 * j], zrow[2 * j + 1], zrow[2 * j + 2]
+        k1 = f(y, zA)
+        k2 = f(y + 0.5 * dt * k1, zM)
+        k3 = f(y + 0.5 * dt * k2, zM)
+        k4 = f(y + dt * k3, zB)
+        return y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+    if substeps <= 2:  # unrolled (fastest); a loop for more (compiles faster)
+        for j in range(substeps):
+            y = rk4(j, y)
+        return y
+    return jax.lax.fori_loop(0, substeps, rk4, y)
+
+
+def integrate_rk4(car: QuarterCar, y0, t, zst, substeps: int):
+    """Classical RK4 of the equations of motion in absolute coordinates
+    y = (xb1, x2, vb1, v2), ``substeps`` steps per sample interval (`rk4_interval`), with
+    the ground height at the stage times from `stage_inputs`. Returns (N, 4)."""
+
     def body(y, xs):
         h, zrow = xs
-        dt = h / substeps
-
-        def rk4(j, y):
-            zA, zM, zB = zrow[2 * j], zrow[2 * j + 1], zrow[2 * j + 2]
-            k1 = f(y, zA)
-            k2 = f(y + 0.5 * dt * k1, zM)
-            k3 = f(y + 0.5 * dt * k2, zM)
-            k4 = f(y + dt * k3, zB)
-            return y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-
-        if substeps <= 2:  # unrolled (fastest); a loop for more (compiles faster)
-            for j in range(substeps):
-                y = rk4(j, y)
-        else:
-            y = jax.lax.fori_loop(0, substeps, rk4, y)
+        y = rk4_interval(car, y, h, zrow, substeps)
         return y, y
 
     _, ys = jax.lax.scan(body, y0, (jnp.diff(t), zst))

@@ -29,7 +29,12 @@ class FitResult:
     ``rms_residual`` are at the corrected parameters); ``stderr_model``: the
     part of ``stderr`` due to the fit model's own error (RK4 discretisation and
     the spline of the sampled z, `qcar_jax.identify._uncertainty.model_error_shift`:
-    an estimate of the shift it causes, added to the covariance in quadrature).
+    an estimate of the shift it causes, added to the covariance in quadrature);
+    ``stderr_cramer_rao_joint``: the Cramér-Rao bound of the joint model in which the
+    measured z is noisy too (the profile marginalised, `qcar_jax.identify._eiv`; empty when
+    no log is driven by a noisy z); ``estimator``: ``"eiv"`` or ``"plain"``; ``profile``:
+    {log index: estimated true ground height at the samples [m]} (EIV fits; the model of
+    ``problem`` is driven by it).
     """
 
     car: QuarterCar
@@ -53,6 +58,9 @@ class FitResult:
     problem: Problem = dataclasses.field(repr=False, default=None)
     bias_correction: dict = dataclasses.field(default_factory=dict)
     stderr_model: dict = dataclasses.field(default_factory=dict)
+    stderr_cramer_rao_joint: dict = dataclasses.field(default_factory=dict)
+    estimator: str = "plain"
+    profile: dict = dataclasses.field(repr=False, default_factory=dict)
 
     def to_json(self) -> dict:
         """The docs/formats.md JSON keys (plus ``stderr_cramer_rao``, ``nuisance``,
@@ -74,6 +82,8 @@ class FitResult:
             "optimizer": self.optimizer,
             "bias_correction": self.bias_correction,
             "stderr_model": self.stderr_model,
+            "stderr_cramer_rao_joint": self.stderr_cramer_rao_joint,
+            "estimator": self.estimator,
         }
 
 
@@ -97,10 +107,14 @@ def assemble_result(
     problem=None,
     bias=None,
     cov_model=None,
+    cov_joint=None,
+    estimator: str = "plain",
+    profile=None,
 ) -> FitResult:
     """The `FitResult` of a fit: standard errors and correlations from the
     covariances [SI^2] (``fit`` order; ``cov_model``: the model-error part of
-    ``cov``, None: not estimated); the other fields as given."""
+    ``cov``, None: not estimated; ``cov_joint``: the joint Cramér-Rao bound, None: none);
+    the other fields as given."""
     cov = np.asarray(cov)
     cov_cr = np.asarray(cov_cramer_rao)
     se = np.sqrt(np.maximum(np.diag(cov), 0))
@@ -131,6 +145,11 @@ def assemble_result(
         stderr_model={}
         if cov_model is None
         else {n: float(np.sqrt(max(v, 0.0))) for n, v in zip(fit, np.diag(cov_model), strict=True)},
+        stderr_cramer_rao_joint={}
+        if cov_joint is None
+        else {n: float(np.sqrt(max(v, 0.0))) for n, v in zip(fit, np.diag(cov_joint), strict=True)},
+        estimator=estimator,
+        profile={k: np.asarray(v) for k, v in (profile or {}).items()},
     )
 
 
@@ -172,9 +191,12 @@ def make_result(
     name,
     log_names=None,
     bias=None,
+    estimator: str = "plain",
+    profile=None,
 ) -> FitResult:
     """The `FitResult` of a log fit at ``u`` with residuals ``r`` and the
-    covariances ``unc`` of `qcar_jax.identify._uncertainty.fit_uncertainty`."""
+    covariances ``unc`` of `qcar_jax.identify._uncertainty.fit_uncertainty` (or of
+    `qcar_jax.identify._eiv.eiv_uncertainty`; ``unc["loss"]``, if there, is the loss)."""
     log_names = log_names or [f"log{k}" for k in range(len(prob.logs))]
     car, per = prob.unpack(jnp.asarray(u))
     noise = {
@@ -187,7 +209,7 @@ def make_result(
         prob.fit,
         unc["cov"],
         unc["cov_cramer_rao"],
-        loss=float(r @ r) / n_used(prob),
+        loss=unc.get("loss", float(r @ r) / n_used(prob)),
         rms_residual=_rms_residuals(prob, r),
         converged=converged,
         iterations=iterations,
@@ -201,6 +223,9 @@ def make_result(
         problem=prob,
         bias=bias,
         cov_model=unc.get("cov_model"),
+        cov_joint=unc.get("cov_joint"),
+        estimator=estimator,
+        profile=profile,
     )
 
 

@@ -1,0 +1,508 @@
+"""Errors-in-variables fits: the true ground profile estimated jointly with the parameters.
+
+The measured ground height z_m drives the model and is as noisy as every other channel
+(white, sigma_z). The errors-in-variables (EIV) estimator takes the true profile at the
+samples as unknowns too, scaled as zeta = z_m + sigma_z s, with their own residuals
+r_z = (zeta - z_m) / sigma_z = s, and minimises |r_y(u, zeta)|^2 + |s|^2 jointly over the
+parameters u (P unknowns, `qcar_jax.identify._problem`) and s (N per log).
+
+**Structure.** With J = dr_y/du (N C x P, forward mode) and J_s = sigma_z dr_y/dzeta
+(N C x N), the Gauss-Newton normal equations are
+
+    [ A    B ] [du]     [g_u]      A = J^T J,  B = J^T J_s,  D = J_s^T J_s + I,
+    [ B^T  D ] [ds] = - [g_s],     g_u = J^T r_y,  g_s = J_s^T r_y + s.
+
+The model is causal, so J_s is lower triangular in time and dense below the diagonal (its
+columns decay with the body mode's damping, seconds): D is never formed. The profile block
+is eliminated (Schur complement), S = A - B D^-1 B^T (P x P), and D^-1 is applied to the
+P + 1 right-hand sides [B^T, g_s] by preconditioned conjugate gradients. Products with J_s
+and J_s^T use the tangent linear model of the fit's RK4 grid model (`tangent`): per sample
+interval the 4 x 4 state transition and the 4 x (2 substeps + 1) input matrix of the RK4
+step map (one vmapped ``jacfwd``), so a product is one linear scan (and its transpose by
+``jax.linear_transpose``), ~10x cheaper than a VJP through the nonlinear scan. The
+preconditioner is the circulant (FFT) approximation of D built from one column of J_s:
+exact for a linear time-invariant model far from the log's ends, so CG converges in a few
+iterations (the tire's nonlinearity and the log's ends are what remains).
+
+S is also the Fisher information of the joint model with the profile marginalised, so
+Cov_u = S^-1 is the **joint Cramér-Rao bound** (`joint_information`), reported as
+``stderr_cramer_rao_joint`` by every fit (the plain estimator's at z = z_m); the reported
+``stderr`` of an EIV fit is that bound plus the fit model's own error (as for plain fits).
+Equivalently S = J^T (I + sigma_z^2 J_z J_z^T)^-1 J: the EIV estimator is, to first order,
+generalised least squares with the residual covariance that the noise of z induces, which is
+why it reaches the bound that the plain estimator's sandwich exceeds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._grid_model import ground_velocity, rk4_interval, simulate_on_grid, stage_inputs
+from ._logs import model_channels
+from ._problem import Problem, evaluate, n_used, residuals_jit
+
+CG_TOL = 1e-7
+"""Relative residual at which the conjugate-gradient solves of D stop."""
+CG_MAXITER = 200
+"""Most conjugate-gradient iterations per solve."""
+STEP_TOL = 1e-4
+"""The joint fit has converged when no parameter moves by more than this many bounds."""
+
+
+class Tangent(eqx.Module):
+    """The tangent linear model of one log's weighted residuals with respect to its ground
+    height z at the samples, at a fixed parameter point and profile: r(z + v) - r(z) =
+    J_z v + O(v^2).
+
+    Per sample interval ``Phi`` (N-1, 4, 4) = d y_next / d y and ``Gam`` (N-1, 4, K+1) = d
+    y_next / d (z at the K + 1 = 2 substeps + 1 stage times); per sample the output
+    sensitivities ``Cy`` (N, C, 4), ``Cz`` (N, C) (the z in x1 = xb1 - z) and ``Cd`` (N, C)
+    (the ground velocity in v1), already multiplied by ``scale`` = weight / sigma (N, C);
+    ``t``, ``n_valid``: the grid; ``substeps``, ``has_v1`` static.
+    """
+
+    Phi: jnp.ndarray
+    Gam: jnp.ndarray
+    Cy: jnp.ndarray
+    Cz: jnp.ndarray
+    Cd: jnp.ndarray
+    t: jnp.ndarray
+    n_valid: jnp.ndarray
+    substeps: int = eqx.field(static=True)
+    has_v1: bool = eqx.field(static=True)
+
+
+def _weight(prob: Problem, k: int):
+    lg = prob.logs[k]
+    return lg.weight * (jnp.arange(lg.t.shape[0]) < prob.cutoff[k])
+
+
+@eqx.filter_jit
+def tangent(prob: Problem, u, k: int) -> Tangent:
+    """The `Tangent` of log ``k`` of ``prob`` (driven by its z, spline ground, RK4) at ``u``."""
+    lg = prob.logs[k]
+    car, per = prob.unpack(u)
+    dy0, _ = per[k]
+    nv = prob.n_valid[k]
+    zst, zs = stage_inputs(lg.t, lg.z, nv, None, prob.substeps)
+    ys, _ = simulate_on_grid(car, dy0, lg.t, lg.z, nv, None, prob.substeps, "rk4")
+    step = lambda y, h, zrow: rk4_interval(car, y, h, zrow, prob.substeps)
+    Phi, Gam = jax.vmap(jax.jacfwd(step, argnums=(0, 2)))(ys[:-1], jnp.diff(lg.t), zst)
+    has_v1 = "v1" in lg.channels
+    zd = ground_velocity(lg.t, lg.z, nv, None) if has_v1 else jnp.zeros_like(zs)
+
+    def out(y, z, d):
+        return model_channels(car, y[0], y[1], y[2], y[3], z, lg.channels, zdot=d)
+
+    Cy, Cz, Cd = jax.vmap(jax.jacfwd(out, argnums=(0, 1, 2)))(ys, zs, zd)
+    scale = _weight(prob, k)[:, None] / lg.sigma[None, :]
+    return Tangent(
+        Phi=Phi,
+        Gam=Gam,
+        Cy=Cy * scale[..., None],
+        Cz=Cz * scale,
+        Cd=Cd * scale,
+        t=lg.t,
+        n_valid=nv,
+        substeps=prob.substeps,
+        has_v1=has_v1,
+    )
+
+
+UNROLL = 8
+"""Samples per iteration of the tangent model's scans (loop overhead dominates them)."""
+
+
+def _mv(M, X):
+    """M @ X for stacks of tiny matrices M (..., I, K) and X (..., K, B), as a broadcast
+    product and sum (XLA's CPU dot is slow for 4 x 4 blocks)."""
+    return jnp.sum(M[..., :, :, None] * X[..., None, :, :], axis=-2)
+
+
+def _ground_maps(tan: Tangent, V):
+    """The linear ground maps of ``V`` (B, N): values at the stage times (B, N-1, K+1) and
+    the ground velocity at the samples (B, N) (zeros without a v1 channel)."""
+    st = jax.vmap(lambda v: stage_inputs(tan.t, v, tan.n_valid, None, tan.substeps)[0])(V)
+    if not tan.has_v1:
+        return st, jnp.zeros_like(V)
+    return st, jax.vmap(lambda v: ground_velocity(tan.t, v, tan.n_valid, None))(V)
+
+
+def jz_batch(tan: Tangent, V):
+    """J_z V (B, N, C) for changes ``V`` (B, N) [m] of the ground height at the samples:
+    the change of the weighted residuals (the start at rest on z(t0) moves with V[:, 0])."""
+    vst, vd = _ground_maps(tan, V)
+    inp = _mv(tan.Gam, jnp.moveaxis(vst, 0, -1))  # (N-1, 4, B)
+    z0 = jnp.zeros_like(V[:, 0])
+    dy0 = jnp.stack([V[:, 0], V[:, 0], z0, z0])  # (4, B)
+
+    def body(dy, xs):
+        P, b = xs
+        dy = _mv(P, dy) + b
+        return dy, dy
+
+    _, dys = jax.lax.scan(body, dy0, (tan.Phi, inp), unroll=UNROLL)
+    dys = jnp.concatenate([dy0[None], dys])  # (N, 4, B)
+    out = jnp.moveaxis(_mv(tan.Cy, dys), -1, 0)
+    return out + tan.Cz[None] * V[:, :, None] + tan.Cd[None] * vd[:, :, None]
+
+
+def jzt_batch(tan: Tangent, W):
+    """J_z^T W (B, N) for weighted-residual cotangents ``W`` (B, N, C): the transpose of
+    `jz_batch` (a reverse scan with the transposed transitions)."""
+    lam = _mv(jnp.swapaxes(tan.Cy, -1, -2), jnp.moveaxis(W, 0, -1))  # states' cotangents (N,4,B)
+
+    def body(a, xs):
+        P, lk = xs
+        a = lk + _mv(P.T, a)
+        return a, a
+
+    # a_n = lam_n + Phi_n^T a_{n+1}, a_{N-1} = lam_{N-1}; inputs' cotangents a_1 .. a_{N-1}
+    a0, As = jax.lax.scan(body, lam[-1], (tan.Phi[1:], lam[1:-1]), reverse=True, unroll=UNROLL)
+    inp_bar = jnp.concatenate([As, lam[-1:]])  # a_1 .. a_{N-1}: (N-1, 4, B)
+    a0 = lam[0] + _mv(tan.Phi[0].T, a0)
+    vst_bar = jnp.moveaxis(_mv(jnp.swapaxes(tan.Gam, -1, -2), inp_bar), -1, 0)
+    n = tan.t.shape[0]
+    zero = jnp.zeros((W.shape[0], n), W.dtype)
+    (Vb,) = jax.linear_transpose(lambda V: _ground_maps(tan, V), zero)(
+        (vst_bar, jnp.sum(tan.Cd[None] * W, axis=2))
+    )
+    Vb = Vb + jnp.sum(tan.Cz[None] * W, axis=2)
+    return Vb.at[:, 0].add(a0[0] + a0[1])
+
+
+def jz_product(tan: Tangent, v):
+    """J_z v (N, C) for one change ``v`` (N,) of the ground height (`jz_batch`)."""
+    return jz_batch(tan, v[None])[0]
+
+
+def jzt_product(tan: Tangent, w):
+    """J_z^T w (N,) for one cotangent ``w`` (N, C) (`jzt_batch`)."""
+    return jzt_batch(tan, w[None])[0]
+
+
+def _symbol(tan: Tangent, sigma_z, size: int):
+    """The circulant approximation of D = sigma_z^2 J_z^T J_z + I on ``size`` points
+    (rfft frequencies): 1 + sigma_z^2 sum_c |FFT of one column of J_z|^2, the column of a
+    sample near the start (its response has the whole log to decay)."""
+    n = tan.t.shape[0]
+    k0 = min(32, n // 4)
+    col = jz_product(tan, jnp.zeros(n).at[k0].set(1.0))
+    spec = jnp.fft.rfft(col, n=size, axis=0)
+    return 1.0 + sigma_z**2 * jnp.sum(jnp.abs(spec) ** 2, axis=1)
+
+
+def _fft_size(n: int) -> int:
+    return 1 << int(np.ceil(np.log2(2 * n)))
+
+
+def _pcg(Dv, prec, R, X0, tol, maxiter):
+    """Batched preconditioned conjugate gradients for D X = R (rows independent)."""
+    dot = lambda a, b: jnp.sum(a * b, axis=1)
+    bnorm = jnp.sqrt(dot(R, R)) + 1e-300
+    r = R - Dv(X0)
+    zv = prec(r)
+    state = (X0, r, zv, dot(r, zv), 0)
+
+    def cond(st):
+        _, r, _, _, it = st
+        return (it < maxiter) & jnp.any(jnp.sqrt(dot(r, r)) > tol * bnorm)
+
+    def body(st):
+        x, r, p, rz, it = st
+        Dp = Dv(p)
+        pDp = dot(p, Dp)
+        alpha = jnp.where(pDp > 0, rz / jnp.where(pDp > 0, pDp, 1.0), 0.0)
+        x = x + alpha[:, None] * p
+        r = r - alpha[:, None] * Dp
+        zn = prec(r)
+        rzn = dot(r, zn)
+        beta = jnp.where(rz > 0, rzn / jnp.where(rz > 0, rz, 1.0), 0.0)
+        return x, r, zn + beta[:, None] * p, rzn, it + 1
+
+    x, *_, it = jax.lax.while_loop(cond, body, state)
+    return x, it
+
+
+@eqx.filter_jit
+def profile_solve(tan: Tangent, sigma_z, W, add, X0, tol=CG_TOL, maxiter=CG_MAXITER):
+    """The profile block's solves of one log: the right-hand sides R = sigma_z J_z^T W +
+    ``add`` for cotangents ``W`` (B, N, C) (e.g. the Jacobian's columns and the residuals),
+    and X = D^-1 R, D = sigma_z^2 J_z^T J_z + I, by batched preconditioned conjugate
+    gradients from ``X0`` (B, N), each row to a relative residual ``tol``; the
+    preconditioner is D's circulant approximation (`_symbol`). Returns (R, X, iterations,
+    diag), ``diag`` = sigma_z^2 |J_z e_k|^2 for a sample k near the start (the typical
+    diagonal of D - I: sigma_z^2 trace(J_z^T J_z) ~ N diag)."""
+    n = tan.t.shape[0]
+    size = _fft_size(n)
+    sym = _symbol(tan, sigma_z, size)
+    p = sym - 1.0
+    diag = (p[0] + 2.0 * jnp.sum(p[1:-1]) + p[-1]) / size  # Parseval
+    R = sigma_z * jzt_batch(tan, W) + add
+
+    def Dv(X):
+        return sigma_z**2 * jzt_batch(tan, jz_batch(tan, X)) + X
+
+    def prec(r):
+        return jnp.fft.irfft(jnp.fft.rfft(r, n=size) / sym, n=size)[:, :n]
+
+    X, it = _pcg(Dv, prec, R, X0, tol, maxiter)
+    return R, X, it, diag
+
+
+def profile_logs(prob: Problem) -> list[int]:
+    """Indices of the logs whose profile is estimated: driven by their measured z
+    (no known road) with sigma_z > 0."""
+    return [
+        k
+        for k, lg in enumerate(prob.logs)
+        if prob.roads[k] is None and float(lg.sigma_z) > 0 and prob.ground == "spline"
+    ]
+
+
+def with_profile(prob: Problem, zetas: dict) -> Problem:
+    """``prob`` with the ground height of the logs in ``zetas`` ({log index: zeta (N,)})
+    replaced (the model is then driven by the estimated profile)."""
+    logs = list(prob.logs)
+    for k, z in zetas.items():
+        logs[k] = dataclasses.replace(logs[k], z=jnp.asarray(z))
+    return dataclasses.replace(prob, logs=tuple(logs))
+
+
+def _log_rows(prob: Problem) -> list[slice]:
+    rows, i = [], 0
+    for lg in prob.logs:
+        m = lg.n_samples * len(lg.channels)
+        rows.append(slice(i, i + m))
+        i += m
+    return rows
+
+
+@dataclasses.dataclass
+class SchurTerms:
+    """The reduced Gauss-Newton system at one point: ``S`` (P x P) = A - sum B D^-1 B^T
+    in u; ``g`` the reduced gradient g_u - sum B D^-1 g_s; per profile log the solves
+    ``XB`` (P, N) = D^-1 B^T and ``Xg`` (N,) = D^-1 g_s; ``cg_iterations`` (most over the
+    logs); the `Tangent` and B^T (N, P) per log (for `shift_joint`); ``z_trace`` ~
+    sigma_z^2 trace(J_z^T J_z), summed over the logs (from the preconditioner's column)."""
+
+    S: np.ndarray
+    g: np.ndarray
+    XB: dict
+    Xg: dict
+    cg_iterations: int
+    tangents: dict
+    Bt: dict
+    z_trace: float = 0.0
+
+
+def schur_terms(prob: Problem, u, r, J, s: dict, warm: dict | None = None) -> SchurTerms:
+    """`SchurTerms` of the joint problem at (``u``, profile z_m + sigma_z ``s``), where
+    ``prob`` is driven by that profile and ``r``, ``J`` are its residuals and Jacobian."""
+    P = J.shape[1]
+    S = J.T @ J
+    g = J.T @ r
+    XB, Xg, tans, Bts, its, trace = {}, {}, {}, {}, 0, 0.0
+    rows = _log_rows(prob)
+    for k in s:
+        lg = prob.logs[k]
+        N, C = lg.n_samples, len(lg.channels)
+        sz = lg.sigma_z
+        tan = tangent(prob, jnp.asarray(u), k)
+        W = np.concatenate([J[rows[k]].T, r[rows[k]][None]]).reshape(P + 1, N, C)
+        add = np.zeros((P + 1, N))
+        add[P] = s[k]
+        X0 = np.zeros((P + 1, N)) if warm is None or k not in warm else warm[k]
+        R, X, it, dg = profile_solve(tan, sz, jnp.asarray(W), jnp.asarray(add), jnp.asarray(X0))
+        R, X = np.asarray(R), np.asarray(X)
+        Bt = R[:P]
+        its = max(its, int(it))
+        trace += N * float(dg)
+        XB[k], Xg[k], tans[k], Bts[k] = X[:P], X[P], tan, Bt
+        S = S - Bt @ X[:P].T
+        g = g - Bt @ X[P]
+    S = 0.5 * (S + S.T)
+    return SchurTerms(
+        S=S, g=g, XB=XB, Xg=Xg, cg_iterations=its, tangents=tans, Bt=Bts, z_trace=trace
+    )
+
+
+def joint_information(prob: Problem, u, r, J) -> SchurTerms:
+    """The Fisher information of the joint model (parameters with the profile
+    marginalised), S, at ``u`` with the measured profile (s = 0): its inverse is the joint
+    Cramér-Rao bound (in u)."""
+    s = {k: np.zeros(prob.logs[k].n_samples) for k in profile_logs(prob)}
+    return schur_terms(prob, u, r, J, s)
+
+
+def _solve_sym(M, b):
+    d = np.sqrt(np.maximum(np.diag(M), 1e-300))
+    return np.linalg.solve(M / np.outer(d, d), b / d) / d
+
+
+def inverse_information(S) -> np.ndarray:
+    """S^-1 (symmetric positive semi-definite S; pseudo-inverse after normalising)."""
+    d = np.sqrt(np.maximum(np.diag(S), 1e-300))
+    w, V = np.linalg.eigh(S / np.outer(d, d))
+    tol = max(w.max(), 0) * 1e-15 * len(w)
+    winv = np.where(w > tol, 1.0 / np.where(w > tol, w, 1.0), 0.0)
+    return (V * winv) @ V.T / np.outer(d, d)
+
+
+def _joint_loss(prob: Problem, u, s: dict, zm: dict) -> tuple[float, np.ndarray]:
+    pz = with_profile(prob, {k: zm[k] + float(prob.logs[k].sigma_z) * s[k] for k in s})
+    r = np.asarray(residuals_jit(jnp.asarray(u, dtype=float), pz))
+    return float(r @ r) + sum(float(v @ v) for v in s.values()), r
+
+
+def eiv_solve(prob: Problem, u, *, steps: int = 30, callback=None, it0: int = 0, first=None):
+    """The errors-in-variables fit from ``u`` (a plain fit's optimum of ``prob``, which is
+    driven by the measured z): Levenberg-Marquardt on the Schur-reduced system (damping on
+    the parameter block; the profile step follows from it without new solves, so a
+    rejected step costs one residual evaluation). Stops when no parameter moves by more
+    than `STEP_TOL` of its joint bound. Returns a dict {u, s (per profile log), zeta,
+    problem (driven by zeta), r, J, terms (`SchurTerms` at the optimum), iterations,
+    converged, cg_iterations}. ``first``: the `SchurTerms` at ``u`` with the measured
+    profile if already known (`stage_uncertainty` computes them)."""
+    ks = profile_logs(prob)
+    zm = {k: np.asarray(prob.logs[k].z) for k in ks}
+    s = {k: np.zeros(prob.logs[k].n_samples) for k in ks}
+    u = np.asarray(u, dtype=float)
+    lam, converged, it, warm, cg = 0.0, False, 0, None, 0
+    nu = n_used(prob)
+    for it in range(1, steps + 1):
+        pz = with_profile(prob, {k: zm[k] + float(prob.logs[k].sigma_z) * s[k] for k in ks})
+        r, J = evaluate(u, pz)
+        loss = float(r @ r) + sum(float(v @ v) for v in s.values())
+        if it == 1 and first is not None:
+            st = first
+        else:
+            st = schur_terms(pz, u, r, J, s, warm)
+        cg = max(cg, st.cg_iterations)
+        warm = {k: np.concatenate([st.XB[k], st.Xg[k][None]]) for k in ks}
+        se = np.sqrt(np.maximum(np.diag(inverse_information(st.S)), 1e-300))
+        accepted = False
+        for _ in range(12):
+            du = -_solve_sym(st.S + lam * np.diag(np.diag(st.S)), st.g)
+            ds = {k: -(st.Xg[k] + du @ st.XB[k]) for k in ks}
+            sn = {k: s[k] + ds[k] for k in ks}
+            lossn, _ = _joint_loss(prob, u + du, sn, zm)
+            if np.isfinite(lossn) and lossn <= loss * (1 + 1e-12):
+                accepted = True
+                break
+            lam = max(10.0 * lam, 1e-4)
+        if not accepted:
+            break
+        u, s = u + du, sn
+        lam = lam / 10.0 if lam > 1e-6 else 0.0
+        if callback is not None:
+            callback(it0 + it, lossn / nu)
+        if np.max(np.abs(du[: prob.n_params]) / se[: prob.n_params]) < STEP_TOL:
+            converged = True
+            break
+    zeta = {k: zm[k] + float(prob.logs[k].sigma_z) * s[k] for k in ks}
+    pz = with_profile(prob, zeta)
+    r, J = evaluate(u, pz)
+    st = schur_terms(pz, u, r, J, s, warm)
+    return {
+        "u": u,
+        "s": s,
+        "zeta": zeta,
+        "problem": pz,
+        "r": r,
+        "J": J,
+        "terms": st,
+        "iterations": it,
+        "converged": converged,
+        "cg_iterations": max(cg, st.cg_iterations),
+    }
+
+
+def shift_joint(prob: Problem, terms: SchurTerms, J, delta, cov_u):
+    """The move of the joint estimate (in u) caused by a perturbation ``delta`` of the
+    weighted output residuals (e.g. the fit model's own error), to first order:
+    -S^-1 (J^T delta - sum_k B_k D_k^-1 sigma_z J_z,k^T delta_k), with ``cov_u`` = S^-1 and
+    the tangents of ``terms`` (one more profile solve per log)."""
+    g = J.T @ delta
+    rows = _log_rows(prob)
+    for k, tan in terms.tangents.items():
+        lg = prob.logs[k]
+        N, C = lg.n_samples, len(lg.channels)
+        B = terms.Bt[k].shape[0] + 1  # the batch of `schur_terms` (no new compilation)
+        W = np.zeros((B, N, C))
+        W[0] = delta[rows[k]].reshape(N, C)
+        zero = jnp.zeros((B, N))
+        _, X, _, _ = profile_solve(tan, lg.sigma_z, jnp.asarray(W), zero, zero)
+        g = g - terms.Bt[k] @ np.asarray(X)[0]
+    return -cov_u @ g
+
+
+def _physical(prob: Problem, u, cov_u):
+    """The parameter block of a covariance in u, in SI units squared."""
+    P = prob.n_params
+    car, _ = prob.unpack(jnp.asarray(u))
+    D = np.asarray(prob.transform.scales(car))
+    return cov_u[:P, :P] * np.outer(D, D)
+
+
+def stage_uncertainty(u, prob: Problem, *, z_noise: bool = True, rj=None) -> dict:
+    """The uncertainty summary of a plain-fit stage inside an EIV fit (the
+    `qcar_jax.identify._uncertainty.fit_uncertainty` keys the fit's stages read): ``cov_u``
+    the joint bound S^-1 at the measured profile, ``expected_loss`` the plain fit's loss
+    expected at the truth (1 + sigma_z^2 trace(J_z J_z^T) / n, from `SchurTerms.z_trace`)."""
+    r, J = evaluate(u, prob) if rj is None else rj
+    terms = joint_information(prob, u, r, J)
+    cov_u = inverse_information(terms.S)
+    nu = n_used(prob)
+    extra = terms.z_trace if z_noise else 0.0
+    cov = _physical(prob, u, cov_u)
+    return {
+        "cov": cov,
+        "cov_cramer_rao": _physical(prob, u, inverse_information(J.T @ J)),
+        "cov_model": np.zeros_like(cov),
+        "cov_u": cov_u,
+        "hessian": J.T @ J,
+        "expected_loss": (nu + extra) / nu,
+        "warnings": [],
+        "terms": terms,
+        "u": np.asarray(u, dtype=float),
+    }
+
+
+def eiv_uncertainty(sol: dict, identifiability) -> dict:
+    """Covariances at the joint optimum ``sol`` of `eiv_solve`: ``cov`` = the joint bound
+    S^-1 plus the fit model's own error (RK4 and the ground interpolation, estimated as for
+    plain fits against the reference model driven by the same estimated profile, and moved
+    through the joint estimator, `shift_joint`) in quadrature; ``cov_joint`` (the bound),
+    ``cov_cramer_rao`` (z exact), ``cov_model``, ``cov_u``, ``hessian`` (S), ``warnings``
+    (from ``identifiability(transform, car, cov, S normalised)``), ``expected_loss`` (1: the
+    joint loss per measured value at the optimum)."""
+    prob, u, r, J, terms = sol["problem"], sol["u"], sol["r"], sol["J"], sol["terms"]
+    cov_joint_u = inverse_information(terms.S)
+    ref = dataclasses.replace(prob, substeps=2 * prob.substeps, ground="local6")
+    delta = r - np.asarray(residuals_jit(jnp.asarray(u, dtype=float), ref))
+    du = np.zeros(len(u))
+    if np.all(np.isfinite(delta)):
+        du = shift_joint(prob, terms, J, delta, cov_joint_u)
+    cov_u = cov_joint_u + np.outer(du, du)
+    P = prob.n_params
+    car, _ = prob.unpack(jnp.asarray(u))
+    cov = _physical(prob, u, cov_u)
+    d = np.sqrt(np.maximum(np.diag(terms.S), 1e-300))
+    Sn = terms.S / np.outer(d, d)
+    D = np.asarray(prob.transform.scales(car))
+    return {
+        "cov": cov,
+        "cov_joint": _physical(prob, u, cov_joint_u),
+        "cov_cramer_rao": _physical(prob, u, inverse_information(J.T @ J)),
+        "cov_model": np.outer(du[:P] * D, du[:P] * D),
+        "cov_u": cov_u,
+        "hessian": terms.S,
+        "expected_loss": 1.0,
+        "warnings": identifiability(prob.transform, car, cov, Sn[:P, :P]),
+    }
