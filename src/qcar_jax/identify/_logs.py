@@ -311,6 +311,10 @@ def rename_columns(cols: dict, what: str, columns: Mapping[str, str] | None) -> 
     return cols
 
 
+#: the column of the contact state in `qcar simulate` CSVs, accepted and not fitted
+CONTACT_LOG_COLUMN = "contact"
+
+
 def _check_names(cols: dict, what: str) -> None:
     """Required t and z present; no column other than t, z and `CHANNELS`."""
     missing = [k for k in ("t", "z") if k not in cols]
@@ -338,7 +342,9 @@ def read_log(
     Required columns ``t`` and ``z``; measured channels any subset of
     `CHANNELS`, at least one (``suspension_deflection`` is read as ``s``).
     ``columns`` maps channel names (or t, z) to the log's own column names, e.g.
-    ``{"a1": "a1_abs"}``. Other columns are an error unless named in ``ignore``
+    ``{"a1": "a1_abs"}``. A ``contact`` column (the contact state of a unilateral
+    ``qcar simulate`` CSV) is accepted and not fitted. Other columns are an error unless
+    named in ``ignore``
     (names as in the file). Errors (`QcarInputError`, naming file, row and
     column): missing t or z, non-increasing or duplicate times, NaN or infinite
     values, too few samples, unknown columns, no measured channel. The vehicle is
@@ -355,6 +361,9 @@ def read_log(
         cols = read_table(p, ignore=ignore, allow_other=True, what="log", min_rows=1)
         vehicle, row_offset = _csv_vehicle(p), 1
     cols = rename_columns(cols, what, columns)
+    # the contact state written by `qcar simulate --contact unilateral` (1 on the road,
+    # 0 airborne) is not a measured channel: the fit finds flights from its own model
+    cols.pop(CONTACT_LOG_COLUMN, None)
     _check_names(cols, what)
     _check_columns(cols, what, min_samples=min_samples, row_offset=row_offset)
     chans = {c: cols[c] for c in CHANNELS if c in cols}
