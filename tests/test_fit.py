@@ -287,7 +287,7 @@ def test_fleet_equals_vehicle_by_vehicle(passenger):
     starts = [c.replace(k1=float(c.k1) * 1.2, k2=float(c.k2) * 0.8) for c in cars]
     fleet = fit_fleet(starts, logs)
     for car, s, lg, fr in zip(cars, starts, logs, fleet, strict=True):
-        single = fit(s, lg, continuation=False)
+        single = fit(s, lg, continuation=False, estimator="plain")  # fleets are plain
         for n in NAMES:
             assert abs(fr.params[n] / single.params[n] - 1) < 1e-7
             assert abs(fr.stderr[n] / single.stderr[n] - 1) < 1e-5

@@ -5,9 +5,11 @@ common length (padding has weight 0, and the spline of z is built on the real
 samples only, so padding changes nothing) and stacked into one batched
 `Problem`. The built-in Levenberg-Marquardt (`qcar_jax.identify._lm.lm_solve`, the
 same pure step as the single-vehicle fit's host loop) runs as one ``lax.while_loop`` under
-``jax.vmap``, inside ``jax.shard_map`` over a 1-D mesh of all devices (the
-batch is padded to a multiple of the device count), so each device runs its
-own shard's loop independently. On one CPU this is plain vmap.
+``jax.vmap``, inside ``jax.shard_map`` over a 1-D mesh of this process's
+devices (the batch is padded to a multiple of the device count), so each device
+runs its own shard's loop independently. On one CPU this is plain vmap.
+`fit_fleet_distributed`: the vehicles shared among the processes of a
+``jax.distributed`` run, every process getting every result (docs/distributed.md).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as Ps
 
+from .._distributed import gather_objects, share
 from .._errors import QcarInputError
 from ..model._car import QuarterCar
 from ._lm import lm_solve
@@ -71,7 +74,7 @@ def _stack(trees):
 
 @eqx.filter_jit
 def _fleet_solve(u0, prob, max_steps, xtol, ftol):
-    devices = np.array(jax.devices())
+    devices = np.array(jax.local_devices())  # all devices with one process
     mesh = Mesh(devices, ("v",))
     dyn, static = eqx.partition(prob, eqx.is_array)
 
@@ -209,7 +212,7 @@ def fit_fleet(
     options = dict(fit_initial_state=fit_initial_state, fit_offsets=fit_offsets)
     probs = _vehicle_problems(starts, per_vehicle, roads, nlog, fit, options, substeps)
     nv = len(probs)
-    nd = len(jax.devices())
+    nd = len(jax.local_devices())
     nb = -(-nv // nd) * nd
     batch = _stack(probs + [probs[-1]] * (nb - nv))
     u0 = jnp.zeros((nb, probs[0].n_unknowns))
@@ -228,3 +231,40 @@ def fit_fleet(
         )
         for i in range(nv)
     ]
+
+
+def fit_fleet_distributed(
+    cars: QuarterCar | Sequence[QuarterCar],
+    logs: Sequence[Log | Sequence[Log]],
+    *,
+    init=None,
+    roads=None,
+    names: Sequence[str] | None = None,
+    **options,
+) -> list[FitResult]:
+    """`fit_fleet` with the vehicles shared among the processes of a
+    ``jax.distributed`` run (`qcar_jax._distributed.initialize_distributed`): each process fits
+    its contiguous block of vehicles (`qcar_jax._distributed.share`) on its own
+    devices, and every process returns all the `FitResult` objects, in vehicle
+    order (gathered by pickling: for trusted peers). Every process must call it
+    with the same arguments (the same logs: each reads all, fits its own); the
+    arguments are those of `fit_fleet`, per-vehicle sequences (``cars``, ``init``,
+    ``roads``, ``names``) cut to each process's block. With one process this is
+    `fit_fleet`."""
+    nv = len(logs)
+    start, stop, _ = share(nv)
+    pick = lambda x: x[start:stop] if isinstance(x, Sequence) and not isinstance(x, str) else x
+    if isinstance(cars, QuarterCar) and np.ndim(cars.k1) == 0:
+        cars = [cars] * nv
+    init = init if isinstance(init, Sequence) and not isinstance(init, str) else [init] * nv
+    mine: list = []
+    if stop > start:
+        mine = fit_fleet(
+            pick(list(cars)),
+            list(logs)[start:stop],
+            init=pick(list(init)),
+            roads=None if roads is None else pick(list(roads)),
+            names=None if names is None else pick(list(names)),
+            **options,
+        )
+    return gather_objects(mine)
