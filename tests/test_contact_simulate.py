@@ -382,3 +382,19 @@ def test_cli_contact_option_errors_and_params(capsys, tmp_path):
         ["simulate", "--road", "harmonic:z0=0.01,omega=30", "--t1", "1", "--contact", "unilateral"]
     )
     assert vehicle_from_args(args).contact == "unilateral"
+
+
+def test_rough_road_flights_and_grazes_stay_physical():
+    """A class D road at 20 m/s on a soft design: tens of flights, some shorter than one
+    step (a lift-off whose touchdown falls in the same step). Every sample flagged airborne
+    has a non-negative gap and every sample in contact a compressed tire (to the 1e-12 m
+    switch location); a missed touchdown would let the wheel fall through the road."""
+    car = qj.QuarterCar.preset("passenger", contact="unilateral").replace(k2=1.5e4, c2=900.0)
+    road = qj.parse_road("iso8608:class=D,speed=20,components=200,seed=1")
+    sim = qj.simulate(car, road, 4.0, dt=0.002)
+    x1, air = np.asarray(sim.x1), ~np.asarray(sim.in_contact)
+    assert int(sim.n_flights) >= 5 and air.any()
+    assert np.all(np.isfinite(x1))
+    assert np.all(x1[air] >= -1e-12) and np.all(x1[~air] <= 1e-12)
+    # the wheel stays within centimetres of the road (a free fall would leave by metres)
+    assert np.max(np.abs(x1)) < 0.1

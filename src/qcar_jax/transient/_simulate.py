@@ -228,9 +228,12 @@ class _SolveOptions(eqx.Module):
     max_switches: int = eqx.field(static=True)
 
 
-#: the event root finder: Newton on the dense output, tolerances on the event time [s]
+#: the root finder of the contact switches: bisection on the dense output within the step
+#: that the event was detected in (diffrax passes the step as the bracket), so it always
+#: converges, grazes included. It stops when the bracket is below 1e-12 s + 1e-15 t and
+#: |x1| below 1e-12 m at the switch (reachable: x1 changes by |x1'| ulp(t) between floats)
 def _root_finder():
-    return optx.Newton(rtol=1e-12, atol=1e-14)
+    return optx.Bisection(rtol=1e-15, atol=1e-12)
 
 
 @eqx.filter_jit
@@ -335,35 +338,36 @@ def _bilateral_contact(ts):
 
 def _mode_field(t, y, args):
     """The vector field of one contact phase; ``args = (car, road, airborne)``."""
-    car, road, airborne = args
+    car, road, airborne = args[0], args[1], args[2]
     z, _, _ = road(t)
     a1, a2 = mode_accelerations(car, y[0], y[1], y[2], y[3], z, airborne)
     return jnp.stack([y[2], y[3], a1, a2])
 
 
 def _switch_event(saddle, detect_escape: bool) -> diffrax.Event:
-    """Lift-off (x1 up through 0, in contact), touchdown (x1 down through 0, airborne)
-    and, for mu1 > 0 in contact, the escape through the saddle. A phase's inactive
-    condition is a constant, which never crosses; the directions keep a phase from
-    ending at its own start, where x1 = 0 to rounding."""
+    """One scalar condition that rises through 0 at the end of a contact phase: in contact
+    max(x1, saddle - x1) (lift-off, x1 up through 0; with ``detect_escape`` and mu1 > 0
+    also the escape, x1 down through the saddle of the tire potential), airborne -x1
+    (touchdown, x1 down through 0). Scalar, so the switch time is found by bisection in
+    the step that detected it. ``args = (car, road, airborne, t_start)``: at the phase's
+    start time the condition is -1 whatever the rounding of x1 there, so a flight (or a
+    contact) shorter than one step still ends in that step instead of being missed (a
+    missed touchdown would let the wheel fall through the road). `_escaped_at` tells the
+    escape from a lift-off afterwards."""
 
-    def x1_of(t, y, args):
-        return y[0] - args[1](t)[0]
+    def cond(t, y, args, **kw):
+        car, road, air, t_start = args
+        x1 = y[0] - road(t)[0]
+        esc = jnp.where(car.mu1 > 0, saddle - x1, -jnp.inf) if detect_escape else -jnp.inf
+        value = jnp.where(air, -x1, jnp.maximum(x1, esc))
+        return jnp.where(t <= t_start, -1.0, value)
 
-    def lift_off(t, y, args, **kw):
-        return jnp.where(args[2], -1.0, x1_of(t, y, args))
+    return diffrax.Event(cond, root_finder=_root_finder(), direction=True)
 
-    def touch_down(t, y, args, **kw):
-        return jnp.where(args[2], x1_of(t, y, args), 1.0)
 
-    def escape(t, y, args, **kw):
-        inactive = args[2] | (args[0].mu1 <= 0)  # no saddle on the compression side
-        return jnp.where(inactive, 1.0, x1_of(t, y, args) - saddle)
-
-    conds, dirs = (lift_off, touch_down), (True, False)
-    if detect_escape:
-        conds, dirs = (*conds, escape), (*dirs, None)
-    return diffrax.Event(conds, root_finder=_root_finder(), direction=dirs)
+def _escaped_at(car, saddle, x1_end, airborne):
+    """True where a contact phase ended at the saddle (x1 nearer the saddle than 0)."""
+    return ~airborne & (car.mu1 > 0) & (x1_end < 0.5 * saddle)
 
 
 def _phase_solve(car, road, c, t1, ts, event, opts):
@@ -375,7 +379,7 @@ def _phase_solve(car, road, c, t1, ts, event, opts):
         t1,
         None,
         c["y"],
-        args=(car, road, c["air"]),
+        args=(car, road, c["air"], c["t"]),
         saveat=diffrax.SaveAt(
             subs=[diffrax.SubSaveAt(ts=jnp.clip(ts, c["t"], t1)), diffrax.SubSaveAt(t1=True)]
         ),
@@ -387,15 +391,15 @@ def _phase_solve(car, road, c, t1, ts, event, opts):
     )
 
 
-def _phase_step(car, road, t1, ts, event, opts):
+def _phase_step(car, road, t1, ts, event, saddle, opts):
     """The loop body: solve one phase, keep its samples, record the switch ending it."""
 
     def body(c):
         sol = _phase_solve(car, road, c, t1, ts, event, opts)
         t_end, y_end = sol.ts[1][-1], sol.ys[1][-1]
         hit = sol.result == diffrax.RESULTS.event_occurred
-        switched = hit & (sol.event_mask[0] | sol.event_mask[1])
-        escaped = hit & ~switched
+        escaped = hit & _escaped_at(car, saddle, y_end[0] - road(t_end)[0], c["air"])
+        switched = hit & ~escaped
         take = (ts >= c["t"]) & (ts <= t_end)
         span = t_end - c["t"]
         air = c["air"]
@@ -448,7 +452,7 @@ def _solve_unilateral(car, road, t0, t1, ts, yabs0, saddle, opts):
     event = _switch_event(saddle, opts.detect_escape)
     c = eqxi.while_loop(
         lambda c: ~c["done"] & (c["k"] <= n),
-        _phase_step(car, road, t1, ts, event, opts),
+        _phase_step(car, road, t1, ts, event, saddle, opts),
         init,
         max_steps=n + 1,
         kind="checkpointed",
