@@ -5,7 +5,11 @@ Measures, for batches of 1e3 .. 1e7 frequencies (passenger preset, z0 = 1 cm):
 - compile time (first call minus a steady call) and steady throughput [frequencies/s]
   after warm-up, for the order-3 closed form on one XLA device and sharded over all
   host devices (``--devices``, default 2 = one per core: ``jax.shard_map`` of the same
-  jitted sweep, each device running its own chunked loop);
+  jitted sweep, each device running its own chunked loop): with only the harmonics the
+  sweep table holds (``diagnostics=False, tire_force=False``), with every diagnostic
+  (the default), and with the lift-off amplitude too (``liftoff=True``, as `qcar sweep`);
+- the figure that counts (issue 12): the time of the harmonics-only order-3 sweep over
+  that of `linear_response` on the same grid, measured in the same run (target <= 2.5);
 - baselines in the same run: the order-1 closed form (the linear response through the
   same code path), `qcar_jax.linear_response` (a bare jitted 2x2 complex solve), and a
   per-point NumPy loop (`numpy.linalg.solve` of the 2x2 complex linear system).
@@ -86,18 +90,23 @@ def main() -> None:
     mesh = Mesh(np.array(devs), ("x",))
     shard = NamedSharding(mesh, P("x"))
 
-    def sweep(order):
-        return jax.jit(lambda om: asymptotic_sweep(car, om, z0, order=order))
+    def sweep(order, **kw):
+        return jax.jit(lambda om: asymptotic_sweep(car, om, z0, order=order, **kw))
 
-    sharded3 = jax.jit(
-        jax.shard_map(
-            lambda om: asymptotic_sweep(car, om, z0, order=3),
-            mesh=mesh,
-            in_specs=P("x"),
-            out_specs=P("x"),
+    def sharded(**kw):
+        return jax.jit(
+            jax.shard_map(
+                lambda om: asymptotic_sweep(car, om, z0, order=3, **kw),
+                mesh=mesh,
+                in_specs=P("x"),
+                out_specs=P("x"),
+            )
         )
-    )
+
+    bare = dict(diagnostics=False, tire_force=False)
+    sharded3, sharded3h = sharded(), sharded(**bare)
     single3, single1 = sweep(3), sweep(1)
+    single3h, single3l = sweep(3, **bare), sweep(3, liftoff=True)
     linear = jax.jit(lambda om: linear_response(car, om))
 
     print(
@@ -105,7 +114,10 @@ def main() -> None:
         f"{nd} XLA host devices, jax {jax.__version__}; load average "
         f"{os.getloadavg()[0]:.2f} at start"
     )
-    print("order-3 closed form (harmonics 1-3 of x1, x2, tire load, all diagnostics)")
+    print(
+        "order-3 closed form: harmonics = harmonics 0-3 of x1, x2 only (the sweep table's); "
+        "full = + tire load, every diagnostic; +liftoff = + the lift-off amplitude"
+    )
     hdr = (
         f"{'batch':>9} {'variant':>22} {'compile s':>10} {'wall s':>9} "
         f"{'freq/s':>10} {'per CPU-s':>10} {'vs linear':>9}"
@@ -121,8 +133,11 @@ def main() -> None:
         for name, fn, x in (
             ("linear_response", linear, om),
             ("order 1 (1 device)", single1, om),
+            ("o3 harmonics (1 dev)", single3h, om),
+            (f"o3 harmonics ({nd} dev)", sharded3h, om_sh),
             ("order 3 (1 device)", single3, om),
             (f"order 3 ({nd} devices)", sharded3, om_sh),
+            ("o3 +liftoff (1 dev)", single3l, om),
         ):
             first, wall, cpu = timed(fn, x, repeat=_args.repeat)
             rows.append((name, first - wall, wall, nn / wall, nn / max(cpu, 1e-9)))
@@ -145,18 +160,31 @@ def main() -> None:
     big = sizes[-1] - sizes[-1] % nd
     r3 = res[(big, f"order 3 ({nd} devices)")]
     r31 = res[(big, "order 3 (1 device)")]
+    h1 = res[(big, "o3 harmonics (1 dev)")]
+    hn = res[(big, f"o3 harmonics ({nd} dev)")]
+    lin = res[(big, "linear_response")]
+    ratio = lin[1] / h1[1]  # time ratio on the same grid, same device count
+    print(
+        f"order 3, harmonics only, {big} points: {h1[1]:.3g} freq/s on 1 device, "
+        f"{hn[1]:.3g} on {nd}; time / linear_response time = {ratio:.2f} (target <= 2.5); "
+        f"every diagnostic: {max(r31[1], r3[1]):.3g} freq/s"
+    )
     print(
         f"numpy per-point loop (linear 2x2 solve): {loop_rate:.3g} freq/s; order 3 on "
         f"{nd} devices is {r3[1] / loop_rate:.0f}x faster than the linear NumPy loop"
     )
     print(f"load average at end {os.getloadavg()[0]:.2f}")
-    best = max(v[1] for k, v in res.items() if k[1].startswith("order 3"))
+    best = max(v[1] for k, v in res.items() if k[1].startswith("order 3"))  # full
     out = {
         "machine": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(),
         "devices": nd,
         "batch_max": big,
         "order3_freq_per_s": r3[1],
+        "order3_harmonics_freq_per_s": max(h1[1], hn[1]),
+        "order3_harmonics_freq_per_s_1device": h1[1],
+        "order3_harmonics_time_over_linear_response": ratio,
+        "order3_liftoff_freq_per_s_1device": res[(big, "o3 +liftoff (1 dev)")][1],
         "order3_freq_per_s_1device": r31[1],
         "order3_freq_per_cpu_s": r31[2],
         "order3_best_freq_per_s": best,

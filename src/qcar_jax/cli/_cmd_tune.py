@@ -16,8 +16,9 @@ def register(sub) -> None:
         description=(
             "Minimise a comfort / road-holding objective over suspension parameters on an "
             "ISO 8608 random road, subject to an RMS working-space limit, a tire-tension "
-            "limit and bounds (frequency-domain metrics linearised about the true "
-            "equilibrium with second-order tire-nonlinearity corrections; augmented "
+            "limit, a lift-off probability limit and bounds (frequency-domain metrics "
+            "linearised about the true equilibrium with second-order tire-nonlinearity "
+            "corrections; augmented "
             "Lagrangian with optax, then a Newton polish of the KKT conditions). The "
             "optimum is validated by a Diffrax simulation of the road realisation. "
             "Metrics: rms_a2 [m/s^2], rms_a2_wk [m/s^2] (ISO 2631-1 Wk), rms_travel [m], "
@@ -66,6 +67,16 @@ def _add_problem_options(p) -> None:
         default=None,
         metavar="F",
         help="limit on the fraction of time the tire is in tension (x1 > 0)",
+    )
+    p.add_argument(
+        "--max-liftoff",
+        type=finite_float,
+        default=None,
+        metavar="P",
+        help="road holding: limit on the probability that the tire loses contact, "
+        "P(dynamic tire load < -static load) (frequency domain, with the mu1 corrections); "
+        "the optimum is then validated by a simulation with unilateral contact, which "
+        "reports the airborne fraction beside the prediction",
     )
     p.add_argument(
         "--max-static-sag",

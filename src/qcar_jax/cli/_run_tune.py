@@ -14,6 +14,7 @@ from .._io import write_json
 from .._progress import Progress
 from ..model._roads import ISO8608, parse_road
 from ..report import metrics_dict, pareto_points, plot_tuning, tune_document
+from ..report._tune import liftoff_dict
 from ..ride._metrics import road_metrics, simulated_metrics
 from ..ride._spectral import RoadSpectrum
 from ..ride._tuning import (
@@ -65,6 +66,7 @@ def run(args) -> None:
         tune=names,
         max_travel=args.max_travel,
         max_tension=args.max_tension,
+        max_liftoff_probability=args.max_liftoff,
         max_static_sag=args.max_static_sag,
         bounds=bounds,
         method=args.method,
@@ -81,7 +83,7 @@ def run(args) -> None:
         pareto, collapse = (
             _pareto(prog, car, spectrum, problem, n_pareto, scales, kw) if n_pareto else ([], [])
         )
-        validated, validated_se = _validate(prog, args, res, road)
+        validated, validated_se, contact = _validate(prog, args, res, road)
         sens = _sensitivities(prog, res, problem) if args.sensitivities else None
     out = tune_document(
         car,
@@ -96,6 +98,7 @@ def run(args) -> None:
         pareto=pareto,
         validated=validated,
         validated_stderr=validated_se,
+        liftoff=liftoff_dict(res, validated, validated_se, contact),
         sensitivities=sens,
         seconds=time.perf_counter() - t_start,
         pareto_collapse=collapse,
@@ -161,15 +164,28 @@ def _pareto(prog, car, spectrum, problem, n_pareto, scales, kw) -> tuple[list, l
 
 
 def _validate(prog, args, res, road):
-    """Metrics of the optimum by simulation of the road and their standard errors
-    (None, None with --validate-t1 0)."""
+    """Metrics of the optimum by simulation of the road, their standard errors and the
+    contact model simulated (None, None, None with --validate-t1 0). With --max-liftoff
+    (or a unilateral car) the simulation has unilateral contact, so that its x1 > 0
+    fraction is the airborne fraction; should that simulation fail, the bilateral one
+    (the same event statistic while flights are short) is used, with a warning."""
     if not args.validate_t1 > 0:
-        return None, None
+        return None, None, None
     prog.message(f"validating by simulation ({args.validate_t1:g} s of road)")
     batches = max(2, min(10, int((args.validate_t1 - 5.0) // 5.0)))
-    est, se, _ = simulated_metrics(res.car, road, args.validate_t1, batches=batches)
+    car = res.car
+    if args.max_liftoff is not None and car.contact != "unilateral":
+        try:
+            car = car.with_contact("unilateral")
+            est, se, _ = simulated_metrics(car, road, args.validate_t1, batches=batches)
+        except QcarInputError as e:
+            warn(f"the unilateral validation simulation failed ({e}); validating bilateral")
+            car = res.car
+            est, se, _ = simulated_metrics(car, road, args.validate_t1, batches=batches)
+    else:
+        est, se, _ = simulated_metrics(car, road, args.validate_t1, batches=batches)
     prog.update(1)
-    return metrics_dict(est), metrics_dict(se)
+    return metrics_dict(est), metrics_dict(se), car.contact
 
 
 def _sensitivities(prog, res, problem):

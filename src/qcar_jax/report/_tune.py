@@ -10,6 +10,7 @@ import jax
 import numpy as np
 
 from ..model._car import QuarterCar
+from ..model._equations import LIFT_OFF_HINT
 from ..ride._metrics import METRIC_NAMES, Metrics
 from ..ride._spectral import RoadSpectrum
 from ..ride._tuning import UNITS, TuningResult, active_names, bound_value, bound_warnings
@@ -112,10 +113,42 @@ def tune_warnings(
     if validated["tension_fraction"] > 0:
         warnings.append(
             f"in the simulation the tire is in tension (x1 > 0) "
-            f"{100 * validated['tension_fraction']:.3g} % of the time: a real tire "
-            "would lift off"
+            f"{100 * validated['tension_fraction']:.3g} % of the time: {LIFT_OFF_HINT}"
         )
     return warnings
+
+
+def liftoff_dict(
+    res: TuningResult, validated: dict | None, validated_stderr: dict | None, contact
+) -> dict:
+    """The ``liftoff`` entry: the predicted probability that the tire loses contact at
+    the optimum (``predicted``, `liftoff_probability`) beside the fraction of time the
+    validation simulation had x1 > 0 (``simulated``, with its batch-means
+    ``simulated_stderr``; None without a simulation) and the ``contact`` model it ran
+    with (``"unilateral"``: the airborne fraction; ``"bilateral"``: the tension fraction,
+    the same event while flights are short)."""
+    sim = None if validated is None else validated["tension_fraction"]
+    se = None if validated_stderr is None else validated_stderr["tension_fraction"]
+    return {
+        "predicted": float(res.liftoff_probability),
+        "simulated": sim,
+        "simulated_stderr": se,
+        "contact": contact,
+    }
+
+
+def liftoff_warning(liftoff: dict | None) -> list[str]:
+    """A warning where the simulated airborne (x1 > 0) fraction and the predicted lift-off
+    probability differ by more than 4 standard errors (+ 1e-4)."""
+    if not liftoff or liftoff["simulated"] is None:
+        return []
+    p, s, se = liftoff["predicted"], liftoff["simulated"], liftoff["simulated_stderr"]
+    if abs(s - p) <= 4 * se + 1e-4:
+        return []
+    return [
+        f"the simulated {liftoff['contact']} x1 > 0 fraction {s:.4g} differs from the "
+        f"predicted lift-off probability {p:.4g} by more than 4 standard errors ({se:.2g})"
+    ]
 
 
 def constraints_dict(res: TuningResult) -> dict:
@@ -177,13 +210,15 @@ def tune_document(
     sensitivities: dict | None,
     seconds: float,
     pareto_collapse: list[dict] = (),
+    liftoff: dict | None = None,
 ) -> dict:
     """The ``qcar tune`` JSON object: road, objective (spec, comfort weight, comfort
     metric, normalising scales, value), tuned names, initial and optimum {params,
     metrics}, constraints, bounds, validated metrics by simulation (None if not run) with
     their standard errors, the Pareto points, ``seconds`` (wall time [s]), warnings
     (`tune_warnings`), the runs of Pareto points that are one design (``pareto_collapse``,
-    of `pareto_collapse`) and, if computed, sensitivities. ``car``: the initial design;
+    of `pareto_collapse`), ``liftoff`` (`liftoff_dict`: predicted vs simulated lift-off)
+    and, if computed, sensitivities. ``car``: the initial design;
     ``problem``: `make_problem` of the run; ``res``: the `tune` result."""
     scales = tuple(float(x) for x in np.asarray(problem.scales))
     out = {
@@ -213,7 +248,9 @@ def tune_document(
             res, pareto, validated, validated_stderr, problem=problem, collapse=pareto_collapse
         ),
         "pareto_collapse": list(pareto_collapse),
+        "liftoff": liftoff,
     }
+    out["warnings"].extend(liftoff_warning(liftoff))
     if sensitivities is not None:
         out["sensitivities"] = sensitivities
     return out

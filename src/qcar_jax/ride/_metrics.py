@@ -91,6 +91,44 @@ def tension_probability(threshold, sigma, mean=0.0, cum3=0.0):
     return ndtr(-(u - gamma * (u**2 - 1.0) / 6.0))
 
 
+#: the variables `liftoff_probability` can take the tail in
+LIFTOFF_VARIABLES = ("elongation", "load")
+
+
+def liftoff_probability(
+    st: ResponseStatistics, *, nonlinear: bool = True, variable: str = "elongation"
+):
+    """Probability that the tire loses contact, P(F_dyn < -W) [-], on a random road.
+
+    F_dyn = F_t - W = -(kappa xi1 + mu1 xi1^2) is the dynamic tire load (W = (m1+m2) g):
+    contact is lost when it unloads the tire fully, the same event as x1 > 0, i.e.
+    xi1 > -x1s. To first order in mu1 (second-order Volterra, `_spectral`) the tail is the
+    first-order Edgeworth form of `tension_probability`, taken in ``variable``:
+
+    - ``"elongation"`` (default): in xi1, with its mean shift -mu1 sigma^2/kappa and third
+      cumulant k3 (the ``tension_fraction`` metric's formula);
+    - ``"load"``: in the unloading -F_dyn: mean 0 exactly, standard deviation kappa sigma
+      (its O(mu1) correction vanishes), third cumulant kappa^3 k3 + 6 mu1 kappa^2 sigma^4
+      (the second term: the quadratic tire law acting on the Gaussian xi1).
+
+    The two agree to O(mu1^2). Checked against simulation (docs/tuning.md): on a class D
+    road at a few per cent the elongation form is within the simulation's standard error,
+    the load form ~10 % high and the Gaussian (``nonlinear=False``) ~20 % low, so the
+    elongation form is the road-holding constraint of `tune` (``max_liftoff_probability``).
+    For a unilateral tire it predicts the airborne fraction of time (the free flight,
+    with no tire force, is not modelled).
+    """
+    if variable not in LIFTOFF_VARIABLES:
+        raise QcarInputError(f"unknown variable {variable!r}; use elongation or load")
+    sig = jnp.sqrt(st.var_x1)
+    if not nonlinear:
+        return tension_probability(st.threshold, sig)
+    if variable == "elongation":
+        return tension_probability(st.threshold, sig, st.mean_x1, st.cum3_x1)
+    k3 = st.kappa**3 * st.cum3_x1 + 6.0 * st.mu1 * st.kappa**2 * st.var_x1**2
+    return tension_probability(st.static_load, st.kappa * sig, 0.0, k3)
+
+
 def metrics_from_statistics(st: ResponseStatistics) -> Metrics:
     """`Metrics` from `ResponseStatistics` (see module docstring)."""
     sig = jnp.sqrt(st.var_x1)

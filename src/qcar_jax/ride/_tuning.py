@@ -11,6 +11,7 @@ normalisation is held fixed), w = 1 for ``"comfort"``, 0 for
 ``"road-holding"``, W for ``"weighted:W"``; subject to
 
     rms_travel <= max_travel,  tension_fraction <= max_tension,
+    liftoff_probability <= max_liftoff_probability  (road holding: P(F_dyn < -W)),
     static_sag = m2 g / k2 <= max_static_sag  (when k2 is tuned),  lo <= p <= hi.
 
 Metrics are the frequency-domain ones (`road_metrics`), differentiable. The static
@@ -66,11 +67,17 @@ from ..model._car import PARAM_NAMES, QuarterCar, validate
 from ..model._roads import RoadSpectrum
 from ..model._unknowns import LOG_PARAMS, TRANSFORMABLE, ParameterTransform
 from ._defaults import DEFAULT_MAX_STATIC_SAG
-from ._metrics import Metrics, road_metrics, static_sag
-from ._spectral import METHODS
+from ._metrics import (
+    Metrics,
+    liftoff_probability,
+    metrics_from_statistics,
+    road_metrics,
+    static_sag,
+)
+from ._spectral import METHODS, response_statistics
 
 TUNABLE = TRANSFORMABLE  # k1, k2, c2 on log scale, mu1 shifted (model/_unknowns)
-CONSTRAINT_NAMES = ("rms_travel", "tension_fraction", "static_sag")
+CONSTRAINT_NAMES = ("rms_travel", "tension_fraction", "liftoff_probability", "static_sag")
 DEFAULT_BOUND_FACTOR = 5.0
 UNITS = {"k1": "N/m", "k2": "N/m", "c2": "N s/m", "mu1": "N/m^2"}
 COLLAPSE_RTOL = 1e-6
@@ -115,7 +122,9 @@ class TuningResult(eqx.Module):
     ``multipliers``: Lagrange multipliers of all scaled constraints (metric
     constraints, then upper bounds, then lower bounds). ``active``: which were
     active. ``kkt_residual``: max |F| after the polish. ``converged``: the
-    polish succeeded. ``weight``: w.
+    polish succeeded. ``weight``: w. ``liftoff_probability``: the predicted probability
+    that the tire loses contact at the optimum (`liftoff_probability`, with the
+    nonlinear corrections unless the problem is linear), constrained or not.
     """
 
     names: tuple = eqx.field(static=True)
@@ -133,6 +142,7 @@ class TuningResult(eqx.Module):
     converged: jnp.ndarray
     weight: jnp.ndarray
     u: jnp.ndarray
+    liftoff_probability: jnp.ndarray
 
     def params(self) -> dict[str, float]:
         """All seven parameters of the tuned car (unbatched)."""
@@ -171,7 +181,9 @@ class _Problem(eqx.Module):
 
     @property
     def need_skew(self) -> bool:
-        return self.nonlinear and "tension_fraction" in self.constraint_names
+        return self.nonlinear and any(
+            c in self.constraint_names for c in ("tension_fraction", "liftoff_probability")
+        )
 
     def params_of(self, u):
         """The tuned values [SI] (in ``names`` order) at unknowns ``u``."""
@@ -187,33 +199,33 @@ class _Problem(eqx.Module):
         return self.metrics_of_car(self.car_of(u, theta), full=full)
 
     def metrics_of_car(self, car, *, full=False):
-        if full:
-            return road_metrics(
-                car,
-                self.spectrum,
-                method=self.method,
-                nonlinear=self.nonlinear,
-                wk=True,
-                nodes=self.nodes,
-                skew_nodes=self.skew_nodes,
-            )
-        return road_metrics(
+        return self.metrics_and_liftoff(car, full=full)[0]
+
+    def metrics_and_liftoff(self, car, *, full=False):
+        """(`Metrics`, `liftoff_probability`) of ``car``: those the problem needs (the
+        lift-off probability None unless constrained), or (``full``) all of them with the
+        nonlinear corrections."""
+        nonlinear = self.nonlinear if full else self.need_skew
+        st = response_statistics(
             car,
             self.spectrum,
             method=self.method,
-            nonlinear=self.need_skew,
-            wk=self.comfort == "rms_a2_wk",
+            nonlinear=nonlinear,
+            wk=full or self.comfort == "rms_a2_wk",
             nodes=self.nodes,
             skew_nodes=self.skew_nodes,
         )
+        want = full or "liftoff_probability" in self.constraint_names
+        lift = liftoff_probability(st, nonlinear=nonlinear) if want else None
+        return metrics_from_statistics(st), lift
 
     def parts(self, u, w, theta=None):
         """(J, g) at u: objective and scaled constraints (metric, upper, lower)."""
         car = self.car_of(u, theta)
-        m = self.metrics_of_car(car)
+        m, lift = self.metrics_and_liftoff(car)
         J = w * m[self.comfort] / self.scales[0] + (1 - w) * m.rms_tire_load / self.scales[1]
         gm = [
-            jnp.log(jnp.maximum(constraint_value(c, m, car), 1e-300) / self.limits[i])
+            jnp.log(jnp.maximum(constraint_value(c, m, car, lift), 1e-300) / self.limits[i])
             for i, c in enumerate(self.constraint_names)
         ]
         span = self.u_hi - self.u_lo
@@ -223,10 +235,13 @@ class _Problem(eqx.Module):
         return J, g
 
 
-def constraint_value(name: str, metrics: Metrics, car: QuarterCar):
+def constraint_value(name: str, metrics: Metrics, car: QuarterCar, liftoff=None):
     """The value of constraint ``name`` (in `CONSTRAINT_NAMES`): `static_sag` of
-    ``car`` [m], else the metric of that name."""
-    return static_sag(car) if name == "static_sag" else metrics[name]
+    ``car`` [m], ``liftoff`` (the `liftoff_probability`) for ``"liftoff_probability"``,
+    else the metric of that name."""
+    if name == "static_sag":
+        return static_sag(car)
+    return liftoff if name == "liftoff_probability" else metrics[name]
 
 
 def _kkt(problem, z, w, active, theta=None):
@@ -392,9 +407,9 @@ def _tuning_result(problem: _Problem, w, u, lam, active, res, ok) -> TuningResul
     nc = len(problem.constraint_names)
     J, _ = problem.parts(u, w)
     car = problem.car_of(u)
-    met = problem.metrics_of_car(car, full=True)
+    met, lift = problem.metrics_and_liftoff(car, full=True)
     cv = (
-        jnp.stack([constraint_value(c, met, car) for c in problem.constraint_names])
+        jnp.stack([constraint_value(c, met, car, lift) for c in problem.constraint_names])
         if nc
         else jnp.zeros(0)
     )
@@ -414,6 +429,7 @@ def _tuning_result(problem: _Problem, w, u, lam, active, res, ok) -> TuningResul
         converged=ok,
         weight=jnp.asarray(w, dtype=float),
         u=u,
+        liftoff_probability=lift,
     )
 
 
@@ -495,15 +511,16 @@ def _parameter_bounds(name: str, start: float, given, mu_scale: float) -> tuple[
 
 
 def _metric_constraints(
-    max_travel, max_tension, max_static_sag, names
+    max_travel, max_tension, max_static_sag, names, max_liftoff=None
 ) -> tuple[tuple[str, ...], list[float]]:
     """(names, limits) of the constraints given (None: no constraint), checked:
-    positive and finite limits, the tension fraction's below 1. The static sag is a
+    positive and finite limits, the probabilities' below 1. The static sag is a
     constraint only where k2 is among the tuned ``names`` (else it is fixed)."""
     cnames, limits = [], []
     given = (
         ("rms_travel", max_travel),
         ("tension_fraction", max_tension),
+        ("liftoff_probability", max_liftoff),
         ("static_sag", max_static_sag),
     )
     for cname, lim in given:
@@ -512,8 +529,8 @@ def _metric_constraints(
         lim = float(lim)
         if not (math.isfinite(lim) and lim > 0):
             raise QcarInputError(f"limit on {cname} = {lim:g} must be positive and finite")
-        if cname == "tension_fraction" and lim >= 1:
-            raise QcarInputError(f"limit on tension_fraction = {lim:g} must be below 1")
+        if cname in ("tension_fraction", "liftoff_probability") and lim >= 1:
+            raise QcarInputError(f"limit on {cname} = {lim:g} must be below 1")
         if cname == "static_sag" and "k2" not in names:
             continue  # fixed by the untuned k2: see `bound_warnings`
         cnames.append(cname)
@@ -529,6 +546,7 @@ def make_problem(
     tune: Sequence[str] = ("k2", "c2"),
     max_travel: float | None = None,
     max_tension: float | None = None,
+    max_liftoff_probability: float | None = None,
     max_static_sag: float | None = DEFAULT_MAX_STATIC_SAG,
     bounds: Mapping[str, tuple[float, float]] | None = None,
     method: str = "band",
@@ -555,7 +573,9 @@ def make_problem(
     start = car.to_dict()
     box = [_parameter_bounds(n, start[n], bounds.get(n), mu_scale) for n in names]
     lo, hi = [pair[0] for pair in box], [pair[1] for pair in box]
-    cnames, limits = _metric_constraints(max_travel, max_tension, max_static_sag, names)
+    cnames, limits = _metric_constraints(
+        max_travel, max_tension, max_static_sag, names, max_liftoff_probability
+    )
     comfort = "rms_a2_wk" if weighting == "wk" else "rms_a2"
     if scales is None:
         m0 = _metrics_jit(car, spectrum, method, comfort == "rms_a2_wk", nodes)
@@ -591,6 +611,7 @@ def tune(
     tune: Sequence[str] = ("k2", "c2"),
     max_travel: float | None = None,
     max_tension: float | None = None,
+    max_liftoff_probability: float | None = None,
     max_static_sag: float | None = DEFAULT_MAX_STATIC_SAG,
     bounds: Mapping[str, tuple[float, float]] | None = None,
     optimizer: optax.GradientTransformation | None = None,
@@ -615,6 +636,8 @@ def tune(
         weighting: ``"wk"`` (ISO 2631-1 Wk comfort) or ``"none"`` (raw rms_a2).
         tune: tuned parameter names among k1, k2, c2, mu1.
         max_travel: limit on rms_travel [m]; max_tension: limit on tension_fraction.
+        max_liftoff_probability: limit on the probability that the tire loses contact,
+            `liftoff_probability` = P(F_dyn < -W) (road holding; docs/tuning.md).
         max_static_sag: limit on the static sag m2 g / k2 [m] where k2 is tuned
             (default `DEFAULT_MAX_STATIC_SAG` = 0.25 m, body bounce >= 1 Hz; None: off).
         bounds: {name: (lo, hi)} in SI units (default: [p/5, 5 p] for stiffness
@@ -632,6 +655,7 @@ def tune(
         tune=tune,
         max_travel=max_travel,
         max_tension=max_tension,
+        max_liftoff_probability=max_liftoff_probability,
         max_static_sag=max_static_sag,
         bounds=bounds,
         method=method,
@@ -691,6 +715,7 @@ def pareto_front(
     tune: Sequence[str] = ("k2", "c2"),
     max_travel: float | None = None,
     max_tension: float | None = None,
+    max_liftoff_probability: float | None = None,
     max_static_sag: float | None = DEFAULT_MAX_STATIC_SAG,
     bounds: Mapping[str, tuple[float, float]] | None = None,
     optimizer: optax.GradientTransformation | None = None,
@@ -715,6 +740,7 @@ def pareto_front(
         tune=tune,
         max_travel=max_travel,
         max_tension=max_tension,
+        max_liftoff_probability=max_liftoff_probability,
         max_static_sag=max_static_sag,
         bounds=bounds,
         method=method,

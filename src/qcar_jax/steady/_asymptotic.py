@@ -23,9 +23,16 @@ linear static deflection -W/k1, and every order has all harmonics 0..n). Its res
 reported relative to the TRUE equilibrium xs, like the default, so the two compare
 directly; it converges to the wrong answer (it mis-states the tire's tangent stiffness).
 
-Everything is closed form in complex arithmetic, elementwise over any batch shape of
-omega and z0, jittable, vmappable (over cars too) and differentiable in every parameter,
-omega and z0. The order N and ``about`` are static.
+Everything is closed form, elementwise over any batch shape of omega and z0, jittable,
+vmappable (over cars too) and differentiable in every parameter, omega and z0. The order N
+and ``about`` are static, and so is what is computed besides the harmonics (``diagnostics``,
+``tire_force``, ``liftoff``). Orders 2 and 3 about the equilibrium (the sweep table's) run a
+real-arithmetic form of the recursion (`unit_terms3`, equal to the complex one to
+rounding); every other case the complex recursion (`series_terms`).
+
+Lift-off onset (`liftoff_amplitude`): the series is a polynomial in z0, so the amplitude at
+which its tire first leaves the road, x1s + max_t xi1(t; z0) = 0, follows by a few Newton
+steps on z0 (``liftoff_z0`` of the `Expansion`).
 """
 
 from __future__ import annotations
@@ -53,7 +60,11 @@ __all__ = [
     "ClosedForm",
     "asymptotic_steady_state",
     "asymptotic_sweep",
+    "liftoff_amplitude",
     "series_terms",
+    "series_terms3",
+    "terms_to_series",
+    "unit_terms3",
 ]
 
 #: default validity thresholds (see `ClosedForm`)
@@ -81,6 +92,9 @@ class ClosedForm(AbstractSteadyStateMethod):
     point failing one is ``converged = valid = False`` with the `RESULTS` code of the
     first failing check. Closed form: elementwise over any batch shape of omega and z0,
     jitted, differentiable; it reports N harmonics (``harmonics`` pads or truncates).
+    ``liftoff`` (static, default False): also the lift-off amplitude ``liftoff_z0`` of
+    each omega (`liftoff_amplitude`: the z0 at which the series' tire first leaves the
+    road, about the equilibrium only).
     """
 
     order: int = eqx.field(static=True, default=3)
@@ -88,6 +102,7 @@ class ClosedForm(AbstractSteadyStateMethod):
     tol: float = eqx.field(static=True, default=DEFAULT_TOL)
     escape_tol: float = eqx.field(static=True, default=DEFAULT_ESCAPE_TOL)
     resonance_tol: float = eqx.field(static=True, default=DEFAULT_RESONANCE_TOL)
+    liftoff: bool = eqx.field(static=True, default=False)
 
     def steady_state(self, car, omega, z0, *, harmonics=None, guess=None, guess_order=1):
         r = _steady_state_jit(
@@ -99,6 +114,7 @@ class ClosedForm(AbstractSteadyStateMethod):
             self.resonance_tol,
             order=self.order,
             about=self.about,
+            outputs=(True, True, bool(self.liftoff)),
         )
         if harmonics is None:
             return r
@@ -269,6 +285,122 @@ def series_terms(
     return X1, X2, S
 
 
+def _cmul(a, b):
+    """(re, im) of the product of two complex numbers given as (re, im) pairs."""
+    return a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]
+
+
+def _reciprocal_dets(car, omega, kt):
+    """(re, im) of 1/det Z(k omega) for k = 1, 2, 3, in real arithmetic with ONE division.
+
+    det Z(w) = (kt + k2 - m1 w^2)(k2 - m2 w^2) - k2^2 + i w c2 (kt - (m1 + m2) w^2)
+    (the c2^2 w^2 terms cancel exactly); 1/d_k = conj(d_k) |d_j|^2 |d_l|^2 / prod |d|^2.
+    """
+    M = car.m1 + car.m2
+    dets = []
+    for k in (1, 2, 3):
+        w = k * omega
+        w2 = w * w
+        dets.append(
+            (
+                (kt + car.k2 - car.m1 * w2) * (car.k2 - car.m2 * w2) - car.k2 * car.k2,
+                w * car.c2 * (kt - M * w2),
+            )
+        )
+    n = [d[0] * d[0] + d[1] * d[1] for d in dets]
+    inv = 1.0 / (n[0] * n[1] * n[2])
+    scale = (n[1] * n[2] * inv, n[0] * n[2] * inv, n[0] * n[1] * inv)
+    return tuple(v for d, s in zip(dets, scale, strict=True) for v in (d[0] * s, -d[1] * s))
+
+
+def _compliance(car, k, omega, rk):
+    """Z(k omega)^-1 e1 = (Z22, k2 + i k omega c2)/det as two (re, im) pairs, given
+    ``rk`` = (re, im) of 1/det Z(k omega)."""
+    w = k * omega
+    q = w * car.c2
+    return _cmul((car.k2 - car.m2 * w * w, q), rk), _cmul((car.k2, q), rk)
+
+
+def _order1(car, omega, kt, r):
+    """Order 1 at unit road amplitude: x1 = w^2 (M b - m1 m2 w^2)/(2 det), x2 = kt b/(2 det)
+    with b = k2 + i w c2 (the wheel's inertial forcing kept), as (re, im) pairs."""
+    M = car.m1 + car.m2
+    w2 = omega * omega
+    q = omega * car.c2
+    x1 = _cmul((0.5 * w2 * (M * car.k2 - car.m1 * car.m2 * w2), 0.5 * w2 * M * q), r[0:2])
+    x2 = _cmul((0.5 * kt * car.k2, 0.5 * kt * q), r[0:2])
+    return x1, x2
+
+
+def _order2(car, omega, kt, r, x1):
+    """Order 2 at unit amplitude: X0 (mean, both channels, real) and X21, X22 (k = 2)."""
+    mu = car.mu1
+    X0 = -mu * 2.0 * (x1[0] * x1[0] + x1[1] * x1[1]) / kt
+    f2 = (-mu * (x1[0] * x1[0] - x1[1] * x1[1]), -mu * 2.0 * x1[0] * x1[1])
+    g1, g2 = _compliance(car, 2, omega, r[2:4])
+    return X0, _cmul(f2, g1), _cmul(f2, g2)
+
+
+def _order3(car, omega, r, x1, X0, X21):
+    """Order 3 at unit amplitude: Y1, Y2 (k = 1) and X31, X32 (k = 3)."""
+    S31, S33 = _squares3(x1, X0, X21)
+    f1 = (-car.mu1 * S31[0], -car.mu1 * S31[1])
+    f3 = (-car.mu1 * S33[0], -car.mu1 * S33[1])
+    g1, g2 = _compliance(car, 1, omega, r[0:2])
+    h1, h2 = _compliance(car, 3, omega, r[4:6])
+    return _cmul(f1, g1), _cmul(f1, g2), _cmul(f3, h1), _cmul(f3, h2)
+
+
+def _squares3(x1, X0, X21):
+    """The order-3 parts of x1^2: S_1 = 2 (x1 X0 + conj(x1) X21), S_3 = 2 x1 X21."""
+    S31 = (
+        2.0 * (x1[0] * X0 + x1[0] * X21[0] + x1[1] * X21[1]),
+        2.0 * (x1[1] * X0 + x1[0] * X21[1] - x1[1] * X21[0]),
+    )
+    S33 = (2.0 * (x1[0] * X21[0] - x1[1] * X21[1]), 2.0 * (x1[0] * X21[1] + x1[1] * X21[0]))
+    return S31, S33
+
+
+def unit_terms3(car, omega, kt, *, barrier=None):
+    """The order-1..3 terms at UNIT road amplitude (z0 = 1) about the equilibrium, in real
+    arithmetic, as (re, im) pairs: ``(x1, x2, X0, X21, X22, Y1, Y2, X31, X32)`` (x: order
+    1, k = 1; X0 real: order 2, k = 0, both channels; X2j: order 2, k = 2; Yj: order 3,
+    k = 1; X3j: order 3, k = 3; j the channel). Those of z0 are z0^n times them. Each
+    order is one stage (``barrier``: materialised once, see `_make_barrier`)."""
+    B = barrier or _no_barrier
+    r = B(functools.partial(_reciprocal_dets, car), omega, kt)
+    x1, x2 = B(functools.partial(_order1, car), omega, kt, r)
+    X0, X21, X22 = B(functools.partial(_order2, car), omega, kt, r, x1)
+    Y1, Y2, X31, X32 = B(functools.partial(_order3, car), omega, r, x1, X0, X21)
+    return x1, x2, X0, X21, X22, Y1, Y2, X31, X32
+
+
+def terms_to_series(t, z0):
+    """``(X1, X2, S)`` as `series_terms` returns them (orders 1..3) from `unit_terms3`'s
+    ``t`` at road amplitude ``z0``."""
+    x1, x2, X0, X21, X22, Y1, Y2, X31, X32 = t
+    z2, z3 = z0 * z0, z0 * z0 * z0
+    S31, S33 = _squares3(x1, X0, X21)
+
+    def c(p, s):
+        return jax.lax.complex(s * p[0], s * p[1])
+
+    S2 = (x1[0] * x1[0] - x1[1] * x1[1], 2.0 * x1[0] * x1[1])
+    S0 = 2.0 * (x1[0] * x1[0] + x1[1] * x1[1])
+    X1 = [{1: c(x1, z0)}, {0: z2 * X0, 2: c(X21, z2)}, {1: c(Y1, z3), 3: c(X31, z3)}]
+    X2 = [{1: c(x2, z0)}, {0: z2 * X0, 2: c(X22, z2)}, {1: c(Y2, z3), 3: c(X32, z3)}]
+    S = [{}, {0: z2 * S0, 2: c(S2, z2)}, {1: c(S31, z3), 3: c(S33, z3)}]
+    return X1, X2, S
+
+
+def series_terms3(car, omega, z0, kt, *, barrier=None):
+    """`series_terms` for orders 1..3 about the equilibrium in real arithmetic (the same
+    values to rounding, several times faster on CPU): ``(X1, X2, S)``. ``kt``: the
+    equilibrium's tangent tire stiffness (pure: no check here)."""
+    omega, z0 = jnp.broadcast_arrays(jnp.asarray(omega, dtype=float), jnp.asarray(z0, dtype=float))
+    return terms_to_series(unit_terms3(car, omega, kt, barrier=barrier), z0)
+
+
 def _to_real(D: dict, N: int, shape):
     """(mean, cos (..., N), sin (..., N)) of a one-sided coefficient dict."""
     zero = jnp.zeros(shape)
@@ -343,17 +475,24 @@ def _check_args(order, about) -> None:
     check_about(about)
 
 
-def _assemble(car, N, about, shape, static, kt, X1, X2, S):
-    """Real harmonics (mean, cos, sin) of xi1, xi2 and the dynamic tire load, order N."""
+def _assemble_harmonics(N, about, shape, static, X1, X2):
+    """`Harmonics` (mean, cos, sin) of xi1, xi2 to order N, relative to the equilibrium."""
     x1s, x2s, _ = static
-    A1 = _accumulate(X1, N)
-    A2 = _accumulate(X2, N)
-    m1, c1, s1 = _to_real(A1, N, shape)
-    m2, c2, s2 = _to_real(A2, N, shape)
+    m1, c1, s1 = _to_real(_accumulate(X1, N), N, shape)
+    m2, c2, s2 = _to_real(_accumulate(X2, N), N, shape)
     if about == "origin":  # report relative to the true equilibrium
         m1 = m1 - x1s
         m2 = m2 - x2s
-    # dynamic tire load, truncated consistently at order N
+    return Harmonics(
+        mean=jnp.stack([m1, m2], axis=-1),
+        cos=jnp.stack([c1, c2], axis=-2),
+        sin=jnp.stack([s1, s2], axis=-2),
+    )
+
+
+def _assemble_tire(car, N, about, shape, kt, X1, S):
+    """Dynamic tire load F_t - (m1+m2) g [N] as `ChannelHarmonics`, truncated at order N."""
+    A1 = _accumulate(X1, N)
     sq = _accumulate(S, N)  # x1^2 (order >= 2 part), from the expansion point
     tf = {k: -kt * v for k, v in A1.items()}
     for k, v in sq.items():
@@ -361,7 +500,45 @@ def _assemble(car, N, about, shape, static, kt, X1, X2, S):
     tm, tc, ts = _to_real(tf, N, shape)
     if about == "origin":
         tm = tm - car.weight  # x = 0 is the unloaded tire: subtract the static load
-    return (m1, c1, s1), (m2, c2, s2), (tm, tc, ts)
+    else:
+        # order by order kappa X0 + mu1 S0 = 0 (X0 = -mu1 S0/kappa): the mean is exactly
+        # zero, and computing it would only return the rounding of that cancellation
+        tm = jnp.zeros(shape)
+    return ChannelHarmonics(tm, tc, ts)
+
+
+#: Newton steps of `liftoff_amplitude` (from the linear estimate; quadratic convergence)
+LIFTOFF_NEWTON = 6
+
+
+def liftoff_amplitude(x1s, per_order, iterations: int = LIFTOFF_NEWTON):
+    """The road amplitude z0 > 0 [m] at which the series' tire first leaves the road.
+
+    ``per_order``: for n = 1..N the real harmonics (mean, cos, sin) of the order-n term of
+    xi1 at z0 = 1 (so xi1(t; z0) = sum_n z0^n h_n(t), a polynomial in z0). Solves
+    x1s + max_t xi1(t; z0) = 0 (the maximum by `_extremes`) by Newton's method from the
+    linear estimate -x1s / |h_1|; NaN where it does not converge to a positive root
+    (|residual| <= 1e-9 |x1s|). Elementwise, differentiable.
+    """
+
+    def peak(z):
+        zn, mean, cos, sin = z, 0.0, 0.0, 0.0
+        for i, (m, c, s) in enumerate(per_order):
+            if i:
+                zn = zn * z
+            mean, cos, sin = mean + zn * m, cos + zn[..., None] * c, sin + zn[..., None] * s
+        return x1s + _extremes(mean, cos, sin)[0]
+
+    _, c1, s1 = per_order[0]
+    z = _safe_div(-x1s, jnp.hypot(c1[..., 0], s1[..., 0]))
+
+    def newton(_, z):
+        f, df = jax.jvp(peak, (z,), (jnp.ones_like(z),))
+        return z - _safe_div(f, df)
+
+    z = jax.lax.fori_loop(0, iterations, newton, z)
+    ok = jnp.isfinite(z) & (z > 0) & (jnp.abs(peak(z)) <= 1e-9 * jnp.abs(x1s))
+    return jnp.where(ok, z, jnp.nan)
 
 
 def _diagnostics(N, nf, rp, X1, X2, omega):
@@ -375,12 +552,13 @@ def _diagnostics(N, nf, rp, X1, X2, omega):
     return ratio, jnp.abs(rp.kappa) * A_mode2 / dist
 
 
-def _verdict(car, static, tols, x1h, x2h, ratio, res_ratio):
-    """(x1_max, x1_min, tension, escape_margin, valid, result code) of the closed form."""
+def _verdict(car, static, tols, x1h, x2h, ratio, res_ratio, extremes):
+    """(x1_max, x1_min, tension, escape_margin, valid, result code) of the closed form;
+    ``extremes``: (max, min) of xi1 over the period (`_extremes`)."""
     tol, escape_tol, resonance_tol = tols
     x1s, _, kap = static
     m1, c1, s1 = x1h
-    xi_max, xi_min = _extremes(m1, c1, s1)
+    xi_max, xi_min = extremes
     tension = x1s + xi_max > 0
     mu = car.mu1
     excursion = jnp.maximum(jnp.maximum(-mu * xi_min, -mu * xi_max), 0.0)
@@ -406,67 +584,115 @@ def _verdict(car, static, tols, x1h, x2h, ratio, res_ratio):
     return x1s + xi_max, x1s + xi_min, tension, escape_margin, valid, code
 
 
+#: what the closed form computes (`ClosedForm` options): (diagnostics, tire_force, liftoff)
+ALL_OUTPUTS = (True, True, False)
+
+
+def _series(car, omega, z0, N, about, static, barrier, unit):
+    """``(source, get, unit_x1)``: ``get(source)`` = (X1, X2, S), the series terms (called
+    inside each stage, so that the real-arithmetic `unit_terms3` of orders 2, 3 about the
+    equilibrium are what stages read); ``unit_x1`` (with ``unit``, else None): X1 at
+    z0 = 1. Elsewhere the complex recursion `series_terms`."""
+    if about == "equilibrium" and N in (2, 3):
+        t = unit_terms3(car, omega, static[2], barrier=barrier)
+        unit_x1 = terms_to_series(t, jnp.ones_like(z0))[0] if unit else None
+        return (t, z0), lambda src: terms_to_series(*src), unit_x1
+    terms = series_terms(car, omega, z0, max(N, 2), about, barrier=barrier, kappa=static[2])
+    unit_x1 = None
+    if unit:
+        one = jnp.ones_like(z0)
+        unit_x1 = series_terms(car, omega, one, N, about, barrier=barrier, kappa=static[2])[0]
+    return terms, lambda src: src, unit_x1
+
+
 def _steady_state(
-    car, omega, z0, order, about, tol, escape_tol, resonance_tol, static, barrier=None
+    car,
+    omega,
+    z0,
+    order,
+    about,
+    tol,
+    escape_tol,
+    resonance_tol,
+    static,
+    barrier=None,
+    outputs=ALL_OUTPUTS,
 ):
-    """The closed form at given ``static`` = (x1s, x2s, kappa) (checked by the caller)."""
+    """The closed form at given ``static`` = (x1s, x2s, kappa) (checked by the caller);
+    ``outputs`` = (diagnostics, tire_force, liftoff): what to compute (static)."""
     warn_if_float32(car.k1, omega)
+    diagnostics, want_tire, want_liftoff = outputs
+    want_liftoff = want_liftoff and about == "equilibrium"
     B = barrier or _no_barrier
-    omega = jnp.asarray(omega, dtype=float)
-    z0 = jnp.asarray(z0, dtype=float)
-    omega, z0 = jnp.broadcast_arrays(omega, z0)
+    omega, z0 = jnp.broadcast_arrays(jnp.asarray(omega, dtype=float), jnp.asarray(z0, dtype=float))
     N = order
-    n_terms = max(N, 2)  # order 2 is the truncation estimate when N = 1
-    X1, X2, S = series_terms(car, omega, z0, n_terms, about, barrier=barrier, kappa=static[2])
+    src, get, X1u = _series(car, omega, z0, N, about, static, barrier, want_liftoff)
     kt = tire_stiffness(car, about, static[2])
-    nf = build_normal_form(car, about, static)
-    rp = resonance_parameters(car, about, nf=nf)
-    assemble = functools.partial(_assemble, car, N, about, omega.shape, static, kt)
-    x1h, x2h, tire = B(assemble, X1, X2, S)
-    ratio, res_ratio = B(functools.partial(_diagnostics, N, nf, rp), X1, X2, omega)
-    verdict = functools.partial(_verdict, car, static, (tol, escape_tol, resonance_tol))
-    x1_max, x1_min, tension, margin, valid, code = B(verdict, x1h, x2h, ratio, res_ratio)
-    (m1, c1, s1), (m2, c2, s2) = x1h, x2h
-    harm = Harmonics(
-        mean=jnp.stack([m1, m2], axis=-1),
-        cos=jnp.stack([c1, c2], axis=-2),
-        sin=jnp.stack([s1, s2], axis=-2),
-    )
+
+    def harmonics(src):
+        X1, X2, _ = get(src)
+        return _assemble_harmonics(N, about, omega.shape, static, X1, X2)
+
+    def tire_load(src):
+        X1, _, S = get(src)
+        return _assemble_tire(car, N, about, omega.shape, kt, X1, S)
+
+    harm = B(harmonics, src)
+    tire = B(tire_load, src) if want_tire else None
+    liftoff = None
+    if want_liftoff:
+        per_order = [_to_real(D, N, omega.shape) for D in X1u[:N]]
+        liftoff = B(functools.partial(liftoff_amplitude, static[0]), per_order)
+    flags = dict.fromkeys(("converged", "tire_tension", "escaped", "x1_min", "x1_max", "result"))
+    ratio = margin = res_ratio = None
+    if diagnostics:
+        nf = build_normal_form(car, about, static)
+        rp = resonance_parameters(car, about, nf=nf)
+        ratio, res_ratio = B(lambda src, om: _diagnostics(N, nf, rp, *get(src)[:2], om), src, omega)
+        x1h = (harm.mean[..., 0], harm.cos[..., 0, :], harm.sin[..., 0, :])
+        x2h = (harm.mean[..., 1], harm.cos[..., 1, :], harm.sin[..., 1, :])
+        verdict = functools.partial(_verdict, car, static, (tol, escape_tol, resonance_tol))
+        ext = B(_extremes, *x1h)
+        x1_max, x1_min, tension, margin, valid, code = B(verdict, x1h, x2h, ratio, res_ratio, ext)
+        flags = dict(
+            converged=valid,
+            tire_tension=tension,
+            escaped=margin < 0.0,
+            x1_min=x1_min,
+            x1_max=x1_max,
+            result=code,
+        )
     expansion = Expansion(
         order=N,
         about=about,
-        tire_force=ChannelHarmonics(*tire),
+        tire_force=tire,
         truncation_ratio=ratio,
         escape_margin=margin,
         resonance_ratio=res_ratio,
+        liftoff_z0=liftoff,
     )
-    return SteadyState(
-        omega=omega,
-        z0=z0,
-        harmonics=harm,
-        converged=valid,
-        tire_tension=tension,
-        escaped=margin < 0.0,
-        x1_min=x1_min,
-        x1_max=x1_max,
-        result=code,
-        expansion=expansion,
-    )
+    return SteadyState(omega=omega, z0=z0, harmonics=harm, expansion=expansion, **flags)
 
 
-@functools.partial(jax.jit, static_argnames=("order", "about"))
-def _steady_state_jit(car, omega, z0, tol, escape_tol, resonance_tol, *, order, about):
+@functools.partial(jax.jit, static_argnames=("order", "about", "outputs"))
+def _steady_state_jit(
+    car, omega, z0, tol, escape_tol, resonance_tol, *, order, about, outputs=ALL_OUTPUTS
+):
     _check_args(order, about)
     static = require_equilibrium(car)  # the one check of the call
-    return _steady_state(car, omega, z0, order, about, tol, escape_tol, resonance_tol, static)
+    return _steady_state(
+        car, omega, z0, order, about, tol, escape_tol, resonance_tol, static, outputs=outputs
+    )
 
 
 #: points per chunk of `asymptotic_sweep` (intermediates stay in cache)
-SWEEP_CHUNK = 2048
+SWEEP_CHUNK = 16384
 
 
-@functools.partial(jax.jit, static_argnames=("order", "about", "chunk"))
-def _sweep_jit(car, omegas, z0, tol, escape_tol, resonance_tol, *, order, about, chunk):
+@functools.partial(jax.jit, static_argnames=("order", "about", "chunk", "outputs"))
+def _sweep_jit(
+    car, omegas, z0, tol, escape_tol, resonance_tol, *, order, about, chunk, outputs=ALL_OUTPUTS
+):
     n = omegas.shape[0]
     z0 = jnp.broadcast_to(jnp.asarray(z0, dtype=float), omegas.shape)
     barrier = _make_barrier(omegas[0])
@@ -475,7 +701,7 @@ def _sweep_jit(car, omegas, z0, tol, escape_tol, resonance_tol, *, order, about,
 
     def run(om, zz):
         return _steady_state(
-            car, om, zz, order, about, tol, escape_tol, resonance_tol, static, barrier=barrier
+            car, om, zz, order, about, tol, escape_tol, resonance_tol, static, barrier, outputs
         )
 
     if n <= chunk:
@@ -508,6 +734,9 @@ def asymptotic_steady_state(
     tol=DEFAULT_TOL,
     escape_tol=DEFAULT_ESCAPE_TOL,
     resonance_tol=DEFAULT_RESONANCE_TOL,
+    diagnostics: bool = True,
+    tire_force: bool = True,
+    liftoff: bool = False,
 ) -> AsymptoticSteadyState:
     """Closed-form periodic steady state for the road z = z0 cos(omega t), to order N.
 
@@ -521,6 +750,9 @@ def asymptotic_steady_state(
             relative to the true equilibrium.
         tol, escape_tol, resonance_tol: validity thresholds for ``truncation_ratio``,
             ``escape_margin`` and ``resonance_ratio`` (see `ClosedForm`).
+        diagnostics, tire_force, liftoff: what to compute besides the harmonics (static;
+            see `ClosedForm`): the validity diagnostics and flags, the dynamic tire load,
+            the lift-off amplitude ``liftoff_z0``. What is not asked for is None.
 
     Pure and jitted (``order``/``about`` static); vmappable over omega, z0 and cars, and
     differentiable in every parameter, omega and z0. For many frequencies prefer
@@ -528,8 +760,9 @@ def asymptotic_steady_state(
     ``steady_state(car, omega, z0, method=ClosedForm(order, about, ...))``; returns a
     `SteadyState` with ``expansion`` diagnostics.
     """
+    outputs = (bool(diagnostics), bool(tire_force), bool(liftoff))
     return _steady_state_jit(
-        car, omega, z0, tol, escape_tol, resonance_tol, order=order, about=about
+        car, omega, z0, tol, escape_tol, resonance_tol, order=order, about=about, outputs=outputs
     )
 
 
@@ -543,17 +776,33 @@ def asymptotic_sweep(
     tol=DEFAULT_TOL,
     escape_tol=DEFAULT_ESCAPE_TOL,
     resonance_tol=DEFAULT_RESONANCE_TOL,
+    diagnostics: bool = True,
+    tire_force: bool = True,
+    liftoff: bool = False,
 ) -> AsymptoticSteadyState:
     """`asymptotic_steady_state` over a 1-D array of frequencies ``omegas`` [rad/s] (jitted).
 
     The result's fields carry a leading batch axis of len(omegas). ``z0`` [m] is a scalar
     or an array of the same length. Evaluated in chunks of `SWEEP_CHUNK` points as one
-    vectorised complex-arithmetic program; equal to vmapping the scalar function.
-    Differentiable like `asymptotic_steady_state`.
+    vectorised program (orders 2 and 3 about the equilibrium in real arithmetic), with
+    fusion barriers between its stages; equal to vmapping the scalar function to rounding.
+    ``diagnostics``, ``tire_force``, ``liftoff`` as in `asymptotic_steady_state`: the
+    harmonics alone (``diagnostics=False, tire_force=False``) cost about twice
+    `qcar_jax.linear_response` on the same grid. Differentiable like
+    `asymptotic_steady_state`.
     """
     omegas = jnp.asarray(omegas, dtype=float)
     if omegas.ndim != 1:
         raise QcarInputError(f"omegas must be a 1-D array, got shape {omegas.shape}")
     return _sweep_jit(
-        car, omegas, z0, tol, escape_tol, resonance_tol, order=order, about=about, chunk=SWEEP_CHUNK
+        car,
+        omegas,
+        z0,
+        tol,
+        escape_tol,
+        resonance_tol,
+        order=order,
+        about=about,
+        chunk=SWEEP_CHUNK,
+        outputs=(bool(diagnostics), bool(tire_force), bool(liftoff)),
     )
