@@ -13,7 +13,8 @@ reference on the timed subset). Baselines, measured in this run:
 qcar_jax: exact_sweep (harmonic balance + Magnus Floquet), cold (compile included,
 persistent cache off) and warm; exact_sweep with the Diffrax shooting method (warm);
 the CLI `qcar sweep --method exact` of 1000 points cold (empty cache) and with a
-warm persistent cache. Peak memory: the process's maximum resident set size.
+warm persistent cache (best of two), and ``python -c "import jax"`` (the floor of
+any CLI run). Peak memory: the process's maximum resident set size.
 
 Usage: python experiments/bench_sweep.py [--subset-a 8] [--subset-b 40]
 The last line printed is one JSON object of headline figures.
@@ -177,6 +178,13 @@ def cli_time(cache_dir: str, out: str) -> float:
     return time.perf_counter() - t
 
 
+def import_jax_time() -> float:
+    """Wall time of ``python -c "import jax"``: the floor of every CLI run."""
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "import jax"], check=True, capture_output=True)
+    return time.perf_counter() - t
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--subset-a", type=int, default=8)
@@ -236,11 +244,14 @@ def main():
         / Z0
     )
 
-    t_cli_cold = t_cli_warm = float("nan")
+    t_cli_cold = t_cli_warm = t_jax = float("nan")
     if not a.no_cli:
+        t_jax = min(import_jax_time() for _ in range(2))
         with tempfile.TemporaryDirectory() as d:
             t_cli_cold = cli_time(os.path.join(d, "cache"), os.path.join(d, "s.csv"))
-            t_cli_warm = cli_time(os.path.join(d, "cache"), os.path.join(d, "s.csv"))
+            t_cli_warm = min(
+                cli_time(os.path.join(d, "cache"), os.path.join(d, "s.csv")) for _ in range(2)
+            )
 
     rows = [
         ("(a) SciPy DOP853 from rest, per point", t_a, f"extrapolated from {len(ia)} points"),
@@ -255,6 +266,7 @@ def main():
         ("qcar_jax exact_sweep shooting, warm", t_sh_warm, f"first call (compile) {t_sh:.2f} s"),
         ("qcar sweep --method exact, cold cache", t_cli_cold, "CLI process, empty cache"),
         ("qcar sweep --method exact, warm cache", t_cli_warm, "CLI process, cache filled"),
+        ('python -c "import jax"', t_jax, "the floor of any CLI run"),
     ]
     print(f"\n{'method':44s} {'time [s]':>10s} {'vs HB warm':>11s}  note")
     for name, t, note in rows:
@@ -266,8 +278,12 @@ def main():
     )
     print(
         f"speed-up of the warm HB sweep: {t_a / t_warm:.0f}x vs (a) (target >= 100x), "
-        f"{t_b / t_warm:.0f}x vs (b) (target >= 10x); cold: {t_a / t_cold:.0f}x, "
+        f"{t_b / t_warm:.0f}x vs (b) (issue 12 target >= 400x); cold: {t_a / t_cold:.0f}x, "
         f"{t_b / t_cold:.1f}x"
+    )
+    print(
+        f"warm HB sweep per 1000 omega: {t_warm / N * 1000:.3f} s (target <= 0.1 s: "
+        f"{'met' if t_warm / N * 1000 <= 0.1 else 'not met'} on this machine)"
     )
     print(f"peak memory (max RSS of this process): {rss_mb:.0f} MB")
     out = {
@@ -283,6 +299,7 @@ def main():
         "speedup_vs_scipy_shooting": round(t_b / t_warm, 1),
         "cli_cold_s": round(t_cli_cold, 2),
         "cli_warm_cache_s": round(t_cli_warm, 2),
+        "import_jax_s": round(t_jax, 2),
         "max_err_first_harmonic_over_z0": float(f"{max(err_hb, err_a):.3g}"),
         "peak_rss_mb": round(rss_mb),
         "converged": conv,

@@ -14,7 +14,8 @@ def test_contact_column_is_accepted_not_fitted(tmp_path):
     contact = (x1 <= 0).astype(int)
     p = tmp_path / "sim.csv"
     rows = "\n".join(
-        f"{float(a)!r},{float(b)!r},{float(c)!r},{d}" for a, b, c, d in zip(t, z, x1, contact)
+        f"{float(a)!r},{float(b)!r},{float(c)!r},{d}"
+        for a, b, c, d in zip(t, z, x1, contact, strict=True)
     )
     p.write_text("t,z,x1,contact\n" + rows + "\n")
     log = read_log(p)

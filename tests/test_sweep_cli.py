@@ -86,7 +86,9 @@ def test_asymptotic_and_both_headers(tmp_path, capsys):
         capsys,
     )
     assert rc == 0, err
-    assert header_of(a) == ["omega"] + sweep_header(3) + ["valid", "tire_tension"]
+    assert header_of(a) == (
+        ["omega"] + sweep_header(3) + ["valid", "tire_tension", "closed_form_liftoff_z0"]
+    )
     ta = read_table(a, allow_other=True)
     np.testing.assert_allclose(ta["x1_c3"], 0.0)  # order 2 has no third harmonic
     b = tmp_path / "b.csv"
@@ -110,7 +112,7 @@ def test_asymptotic_and_both_headers(tmp_path, capsys):
     assert header_of(b) == (
         ["omega"]
         + sweep_header(3, "asym_")
-        + ["asym_valid", "asym_tire_tension"]
+        + ["asym_valid", "asym_tire_tension", "closed_form_liftoff_z0"]
         + sweep_header(3, "exact_")
         + ["exact_" + f for f in EXACT_FLAGS]
     )
@@ -223,3 +225,50 @@ def test_repeated_sweep_does_not_compile_again(tmp_path):
     assert runs[1]["misses"] == 0 and runs[1]["hits"] >= 1, runs
     a = (tmp_path / "0.csv").read_text()
     assert a == (tmp_path / "1.csv").read_text()
+
+
+def test_continuation_csv_folds_and_plot(tmp_path, capsys, passenger):
+    """`qcar sweep --continuation` through the wheel-hop folds (c2 = 100, z0 = 0.004; the
+    car and truncation of tests/test_periodic.py's branch, so the compiled corrector is
+    shared): CSV columns, the ends against an independent grid sweep, the folds."""
+    out, png = tmp_path / "b.csv", tmp_path / "b.png"
+    z0 = 0.004
+    args = ["sweep", "--continuation", "--z0", str(z0), "--omega", "50:75", "--c2", "100"]
+    rc, _, err = run([*args, "--ds", "0.3", "--out", str(out), "--plot", str(png)], capsys)
+    assert rc == 0, err
+    flags = ["max_floquet", "stable", "converged", "harmonics_used", "tail", "fold"]
+    assert header_of(out) == ["omega"] + sweep_header(3) + flags
+    t = read_table(out, allow_other=True)
+    assert t["omega"][0] == 50.0 and t["omega"][-1] >= 75.0
+    assert np.all(t["converged"] == 1) and np.all(t["harmonics_used"] >= 16)
+    # the two ends (single-valued response) against exact_sweep from the linear start:
+    # 1e-9 z0 (corrector tolerance 1e-9 in z0-scaled units)
+    r = exact_sweep(passenger.replace(c2=100.0), t["omega"][[0, -1]], z0)
+    for k, col in ((0, "x1_c1"), (0, "x1_s1")):
+        ref = (r.harmonics.cos if col.endswith("c1") else r.harmonics.sin)[:, k, 0]
+        np.testing.assert_allclose(t[col][[0, -1]], ref, atol=1e-9 * z0)
+    # two folds; a fold is where a Floquet multiplier crosses +1 (within the step's
+    # resolution of the branch, as in test_periodic's check: 0.05)
+    folds = np.flatnonzero(t["fold"] == 1)
+    assert folds.size == 2
+    np.testing.assert_allclose(t["max_floquet"][folds], 1.0, atol=0.05)
+    i, j = folds
+    assert np.all(t["stable"][i + 2 : j - 1] == 0) and np.all(t["stable"][: i - 1] == 1)
+    assert png.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--omega", "50:75:10"], "give START:STOP"),
+        (["--omega-file", "x.txt"], "needs --omega START:STOP"),
+        (["--omega", "50:75", "--method", "both"], "use --method exact"),
+        (["--omega", "50:75", "--ds", "0"], "--ds 0 must be positive"),
+        (["--omega", "50:50"], "equal"),
+    ],
+)
+def test_continuation_bad_input(args, needle, capsys):
+    rc, _, err = run(["sweep", "--continuation", *args], capsys)
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], err

@@ -57,9 +57,10 @@ def register(sub) -> None:
     p.add_argument(
         "--exact-method",
         choices=EXACT_METHODS,
-        default="harmonic-balance",
-        help="algorithm of the exact steady state (default harmonic-balance; "
-        "shooting = Newton on the Diffrax one-period map, slower)",
+        default=None,
+        help="algorithm of the exact steady state (default harmonic-balance, and shooting "
+        "with --contact unilateral, the one that keeps 1e-8 z0 through flight phases; "
+        "shooting = Newton on the one-period map, slower)",
     )
     p.add_argument(
         "--chunk-size",
@@ -73,6 +74,34 @@ def register(sub) -> None:
         default=None,
         help="also draw the first-harmonic amplitudes against frequency",
     )
+    add_continuation_args(p)
     add_vehicle_args(p)
     add_output_args(p)
     p.set_defaults(func=deferred("_run_sweep"))
+
+
+def add_continuation_args(p) -> None:
+    """The options of ``--continuation`` (its own group in the help)."""
+    c = p.add_argument_group(
+        "continuation",
+        "--continuation follows the exact (harmonic-balance) orbit from START to STOP of "
+        "--omega START:STOP by pseudo-arclength continuation, through folds, and writes the "
+        "branch in its order: omega, the coefficients as above, max_floquet, stable, "
+        "converged, harmonics_used, tail, fold (docs/formats.md). --plot draws stable parts "
+        "solid, unstable dashed, folds circled.",
+    )
+    c.add_argument(
+        "--continuation",
+        action="store_true",
+        help="continue the branch in omega instead of solving a grid",
+    )
+    c.add_argument(
+        "--ds",
+        type=str,
+        default="0.5",
+        help="first arclength step (in rad/s and z0-scaled coefficients; default 0.5)",
+    )
+    c.add_argument("--ds-max", type=str, default="2.0", help="largest step (default 2.0)")
+    c.add_argument(
+        "--max-points", type=str, default="2000", help="most branch points (default 2000)"
+    )

@@ -11,7 +11,16 @@ import numpy as np
 
 from .._errors import QcarInputError
 from .._io import write_csv
-from ..report import plot_sweep, sweep_results, sweep_table, sweep_warnings
+from ..report import (
+    branch_table,
+    branch_warnings,
+    plot_branch,
+    plot_sweep,
+    sweep_results,
+    sweep_table,
+    sweep_warnings,
+)
+from ..steady._continuation import continuation
 from ._common import warn
 from ._inputs import vehicle_from_args
 from ._outputs import check_output_path
@@ -105,6 +114,8 @@ def run(args) -> None:
     order = _int(args.order, "--order", 1, 64)
     harmonics = _int(args.harmonics, "--harmonics", 1, 256)
     chunk = _int(args.chunk_size, "--chunk-size", 1)
+    if args.continuation:
+        return run_continuation(args, car, z0, harmonics)
     omegas = omegas_from_args(args)
     check_output_path(args.out)
     check_output_path(args.plot, "--plot")
@@ -125,3 +136,57 @@ def run(args) -> None:
     write_csv(args.out, header, cols)
     if args.plot:
         plot_sweep(omegas, results, args.plot, z0=z0)
+
+
+def continuation_range(args) -> tuple[float, float]:
+    """(START, STOP) [rad/s] of ``--omega START:STOP`` for ``--continuation``."""
+    if args.omega_file is not None or args.omega is None:
+        raise QcarInputError("--continuation needs --omega START:STOP (e.g. 50:75)")
+    if args.log:
+        raise QcarInputError("--log does not apply to --continuation")
+    parts = args.omega.split(":")
+    if len(parts) != 2:
+        raise QcarInputError(
+            f"--omega {args.omega!r}: with --continuation give START:STOP (the branch "
+            "chooses its own points; the step is --ds)"
+        )
+    unit = 2 * np.pi if args.hz else 1.0
+    lo, hi = (_float(x, f"--omega {n}") for x, n in zip(parts, ("START", "STOP"), strict=True))
+    for name, v in (("START", lo), ("STOP", hi)):
+        if v <= 0:
+            raise QcarInputError(f"--omega {name} {v:g} must be positive")
+    if lo == hi:
+        raise QcarInputError(f"--omega START and STOP are equal ({lo:g})")
+    return lo * unit, hi * unit
+
+
+def run_continuation(args, car, z0: float, harmonics: int) -> None:
+    """``qcar sweep --continuation``: the branch CSV (and figure) of `continuation`."""
+    if args.method != "exact" or args.exact_method == "shooting":
+        raise QcarInputError(
+            "--continuation follows the harmonic-balance orbit: use --method exact"
+        )
+    if car.contact == "unilateral":
+        raise QcarInputError(
+            "--continuation supports the bilateral tire only (harmonic balance); "
+            "use a grid sweep for --contact unilateral"
+        )
+    if z0 <= 0:
+        raise QcarInputError(f"--z0 {z0:g} must be positive for --continuation")
+    start, stop = continuation_range(args)
+    ds = _float(args.ds, "--ds")
+    ds_max = _float(args.ds_max, "--ds-max")
+    if ds <= 0 or ds_max < ds:
+        raise QcarInputError(f"--ds {ds:g} must be positive and at most --ds-max {ds_max:g}")
+    max_points = _int(args.max_points, "--max-points", 2, 1_000_000)
+    check_output_path(args.out)
+    check_output_path(args.plot, "--plot")
+    b = continuation(
+        car, z0, start, stop, harmonics=harmonics, ds=ds, ds_max=ds_max, max_points=max_points
+    )
+    header, cols = branch_table(b, harmonics)
+    for w in branch_warnings(b, stop):
+        warn(w)
+    write_csv(args.out, header, cols)
+    if args.plot:
+        plot_branch(b, args.plot, z0=z0)

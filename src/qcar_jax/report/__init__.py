@@ -6,6 +6,7 @@ this layer, and writes files."""
 from .._lazy import lazy_exports
 
 _EXPORTS = {
+    "._branch": ("branch_table", "branch_warnings", "plot_branch"),
     "._fit": ("fit_document", "fleet_document"),
     "._normal_form": ("normal_form_dict",),
     "._plots": ("plot_fit", "plot_simulation", "plot_sweep", "plot_tuning"),

@@ -25,6 +25,7 @@ everywhere), so sweeps compile once and are stored in JAX's persistent cache.
 from __future__ import annotations
 
 from ..model._car import QuarterCar
+from ..model._equations import is_unilateral
 from ._harmonic_balance import HarmonicBalance
 from ._harmonics import Harmonics
 from ._orbit import AbstractPeriodicMethod
@@ -48,10 +49,14 @@ __all__ = [
 PeriodicSteadyState = SteadyState
 
 
-def periodic_method(method) -> AbstractPeriodicMethod:
-    """The exact method ``method`` names: None (`HarmonicBalance()`), ``"harmonic-balance"``
-    or ``"hb"``, ``"shooting"``, or a `HarmonicBalance` / `Shooting` itself."""
+def periodic_method(method, car: QuarterCar | None = None) -> AbstractPeriodicMethod:
+    """The exact method ``method`` names: None (the default: `HarmonicBalance()`, or
+    `Shooting()` for a ``car`` with unilateral contact, the method that keeps the 1e-8 z0
+    contract through flight phases), ``"harmonic-balance"`` or ``"hb"``, ``"shooting"``,
+    or a `HarmonicBalance` / `Shooting` itself."""
     if method is None:
+        if car is not None and is_unilateral(car):
+            return Shooting()
         return HarmonicBalance()
     if isinstance(method, str):
         if method in ("shooting",):
@@ -84,7 +89,9 @@ def periodic_steady_state(
             Floquet multipliers by Magnus integration along the orbit) or
             `Shooting` (Newton on the one-period map integrated by Diffrax with the
             variational matrix; harmonic-balance start by default; slower, an
-            independent check). Strings ``"harmonic-balance"``, ``"shooting"``.
+            independent check; the default for a unilateral-contact car, with
+            lift-off and touchdown located). Strings ``"harmonic-balance"``,
+            ``"shooting"``.
         guess: starting `Harmonics` of xi [m] (any number of harmonics); default
             the closed form of order ``guess_order`` (1: the linear response).
 
@@ -93,6 +100,6 @@ def periodic_steady_state(
     Jittable and vmappable; float64 strongly recommended (the accuracy target is 1e-9 z0
     on the coefficients). The same as ``steady_state(car, omega, z0, method=method)``.
     """
-    return periodic_method(method).steady_state(
+    return periodic_method(method, car).steady_state(
         car, omega, z0, harmonics=harmonics, guess=guess, guess_order=guess_order
     )

@@ -21,6 +21,7 @@ import math
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import NamedSharding
@@ -28,6 +29,7 @@ from jax.sharding import PartitionSpec as P
 
 from .._progress import Progress
 from ..model._car import PARAM_NAMES, QuarterCar
+from ._harmonic_balance import HarmonicBalance, resize_vec
 from ._orbit import AbstractPeriodicMethod, start_vector
 from ._periodic import periodic_method
 from ._result import SteadyState
@@ -45,12 +47,32 @@ def sweep_mesh(devices=None) -> jax.sharding.Mesh:
     return jax.sharding.Mesh(np.array(devs), (_AXIS,))
 
 
-def _point_fn(method: AbstractPeriodicMethod, H: int, H_hb: int, guess_order: int, lapack: bool):
-    def one(row):
-        car = QuarterCar(*(row[i] for i in range(7)))
+def _point_fn(
+    method: AbstractPeriodicMethod,
+    H: int,
+    H_hb: int,
+    guess_order: int,
+    lapack: bool,
+    contact: str = "bilateral",
+    level: int | None = None,
+):
+    """The per-point program: (`SteadyState`, coefficients, more). ``level`` None: the
+    first truncation from the start guess; else `HarmonicBalance` at ``level`` harmonics
+    from the given coefficients (the host's escalation, see `exact_sweep`). ``more``: the
+    tail asks for more harmonics (always False for `Shooting`)."""
+
+    def one(row, c_prev=None):
+        car = QuarterCar(*(row[i] for i in range(7)), contact=contact)
         omega, z0 = row[7], row[8]
-        c0 = start_vector(car, omega, z0, None, H_hb, guess_order)
-        return method.solve(car, omega, z0, c0, H, lapack=lapack)[0]
+        if c_prev is None:
+            c0 = start_vector(car, omega, z0, None, H_hb, guess_order)
+        else:
+            c0 = c_prev
+        if isinstance(method, HarmonicBalance):
+            m = method.at_level(method.hb_size(H) if level is None else level)
+            return m.solve_level(car, omega, z0, c0, H, lapack=lapack)
+        res = method.solve(car, omega, z0, c0, H, lapack=lapack)[0]
+        return res, c0, jnp.zeros((), dtype=bool)
 
     return one
 
@@ -62,12 +84,15 @@ def _uses_lapack(mesh) -> bool:
     return len(devs) == 1 or devs[0].platform != "cpu"
 
 
-def _compiled(method, H: int, H_hb: int, guess_order: int, mesh):
+def _compiled(
+    method, H: int, H_hb: int, guess_order: int, mesh, contact: str = "bilateral", level=None
+):
     lapack = _uses_lapack(mesh)
-    key = (repr(method), H, H_hb, guess_order, tuple(d.id for d in mesh.devices.flat))
+    devs = tuple(d.id for d in mesh.devices.flat)
+    key = (repr(method), H, H_hb, guess_order, devs, contact, level)
     fn = _CACHE.get(key)
     if fn is None:
-        one = jax.vmap(_point_fn(method, H, H_hb, guess_order, lapack))
+        one = jax.vmap(_point_fn(method, H, H_hb, guess_order, lapack, contact, level))
         fn = jax.jit(
             jax.shard_map(one, mesh=mesh, in_specs=P(_AXIS), out_specs=P(_AXIS), check_vma=False)
         )
@@ -109,8 +134,8 @@ def exact_sweep(
             ``car`` fields, ``omegas`` and ``z0`` broadcast together (e.g.
             ``omegas[None, :]`` with ``z0[:, None]`` for a grid).
         harmonics: harmonics reported (H >= 1).
-        method: `HarmonicBalance` (default) or `Shooting` (see
-            `periodic_steady_state`).
+        method: `HarmonicBalance` (default; `Shooting` for a unilateral-contact car,
+            see `periodic_method`) or `Shooting` (see `periodic_steady_state`).
         chunk_size: points per compiled call (memory bound: about 50 kB a point
             with the default method); a sweep of n points runs ceil(n / chunk) calls
             of one fixed shape.
@@ -123,7 +148,7 @@ def exact_sweep(
     flagged (``converged=False``, ``escaped``) with NaN coefficients; they never
     abort the batch. Runs with x64 (float64) enabled.
     """
-    method = periodic_method(method)
+    method = periodic_method(method, car)
     H = int(harmonics)
     if H < 1:
         raise ValueError(f"harmonics must be >= 1, got {harmonics}")
@@ -138,7 +163,7 @@ def exact_sweep(
     mesh = sweep_mesh() if mesh is None else mesh
     nd = mesh.devices.size
     chunk = _chunk_size(n, chunk_size, nd)
-    fn = _compiled(method, H, H_hb, int(guess_order), mesh)
+    fn = _compiled(method, H, H_hb, int(guess_order), mesh, car.contact)
     sharding = NamedSharding(mesh, P(_AXIS))
     n_chunks = max(1, math.ceil(n / chunk))
     if isinstance(progress, Progress):
@@ -156,8 +181,9 @@ def exact_sweep(
             if m < chunk:  # pad with the last point (converges like it; discarded)
                 blk = np.concatenate([blk, np.repeat(blk[-1:], chunk - m, axis=0)], 0)
             xs = jax.make_array_from_callback(blk.shape, sharding, lambda idx, b=blk: b[idx])
-            out = fn(xs)
-            out = jax.tree.map(lambda a, m=m: _to_host(a)[:m], out)
+            out = jax.tree.map(lambda a, m=m: _to_host(a)[:m], fn(xs))
+            esc = (method, H, int(guess_order), mesh, car.contact)
+            out = _escalate(esc, blk[:m], *out)
             if not _uses_lapack(mesh):
                 out = _host_floquet(out)
             parts.append(out)
@@ -167,6 +193,37 @@ def exact_sweep(
             bar.__exit__(None, None, None)
     res = jax.tree.map(lambda *a: np.concatenate(a, axis=0), *parts)
     return jax.tree.map(lambda a: a.reshape(shape + a.shape[1:]), res)
+
+
+def _escalate(esc, rows: np.ndarray, res: SteadyState, c: np.ndarray, more: np.ndarray):
+    """Points whose tail asks for more harmonics, solved again with twice as many from
+    their padded coefficients, level by level up to ``max_harmonics`` (converged points
+    leave the batch; each level runs in fixed power-of-two shapes). Host side."""
+    method, H, guess_order, mesh, contact = esc
+    if not isinstance(method, HarmonicBalance):
+        return res
+    levels = method.levels(H)
+    idx, cur = np.flatnonzero(more), c[more]
+    sharding = NamedSharding(mesh, P(_AXIS))
+    for H_from, H_to in zip(levels[:-1], levels[1:], strict=True):
+        if idx.size == 0:
+            break
+        k = idx.size
+        size = _chunk_size(k, 1 << 30, mesh.devices.size)
+        cg = np.asarray(jax.vmap(lambda v, a=H_from, b=H_to: resize_vec(v, a, b))(cur))
+        sub = [np.concatenate([a, np.repeat(a[-1:], size - k, axis=0)], 0) for a in (rows[idx], cg)]
+        args = [jax.make_array_from_callback(a.shape, sharding, lambda i, a=a: a[i]) for a in sub]
+        fn = _compiled(method, H, levels[0], guess_order, mesh, contact, level=H_to)
+        r2, c2, m2 = jax.tree.map(lambda a, k=k: _to_host(a)[:k], fn(*args))
+        res = jax.tree.map(lambda a, b, i=idx: _assign(a, i, b), res, r2)
+        idx, cur = idx[m2], c2[m2]
+    return res
+
+
+def _assign(a, idx, b):
+    a = np.array(a, copy=True)
+    a[idx] = b
+    return a
 
 
 def _host_floquet(r: SteadyState) -> SteadyState:

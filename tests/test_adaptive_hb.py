@@ -1,0 +1,97 @@
+"""Harmonic balance whose truncation follows the orbit (issue 12, 'a silent wrong answer').
+
+Independent references: the dense two-channel HB system (residual, Jacobian product), the
+original Magnus monodromy, and a 64-harmonic balance started from each returned point.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from qcar_jax.steady._continuation import continuation
+from qcar_jax.steady._floquet import magnus_monodromy
+from qcar_jax.steady._harmonic_balance import (
+    HarmonicBalance,
+    hb_ops,
+    hb_solve,
+    hb_system,
+    reduced_system,
+    tire_jacobian,
+)
+from qcar_jax.steady._harmonics import pad_harmonics
+from qcar_jax.steady._magnus import monodromy
+from qcar_jax.steady._scaled import scaled_point, to_vec
+
+H, N = 8, 32
+
+
+@pytest.fixture(scope="module")
+def point(passenger):
+    p = scaled_point(passenger, 60.0, 0.01)
+    c = jax.random.normal(jax.random.PRNGKey(1), (2 * (2 * H + 1),)) * 0.3
+    return p, c
+
+
+def test_tire_jacobian_is_the_collocation_product():
+    d = jnp.asarray(np.random.default_rng(0).normal(size=N))
+    T, Tp, _ = hb_ops(H, N)
+    # the same discrete sums regrouped: equal to rounding (entries O(1))
+    np.testing.assert_allclose(tire_jacobian(d, H, N), Tp @ (d[:, None] * T), atol=1e-14)
+
+
+def test_reduced_balance_is_the_full_balance(point):
+    p, c = point
+    n = 2 * H + 1
+    residual, jacobian, _ = hb_system(p, H, N)
+    rres, rjac, u2_of = reduced_system(p, H, N)
+    c = c.at[n:].set(u2_of(c[:n]))
+    R = residual(c, p.omega)
+    scale = float(jnp.max(jnp.abs(jacobian(c, p.omega))))  # residuals ~ stiffness x O(1)
+    # sprung-mass rows solved by u2_of, tire rows equal the reduced residual (rounding)
+    assert float(jnp.max(jnp.abs(R[n:]))) < 1e-13 * scale
+    assert float(jnp.max(jnp.abs(R[:n] - rres(c[:n])))) < 1e-13 * scale
+    # the reduced Jacobian is the Schur complement of the full one
+    J = jacobian(c, p.omega)
+    S = J[:n, :n] - J[:n, n:] @ jnp.linalg.solve(J[n:, n:], J[n:, :n])
+    np.testing.assert_allclose(rjac(c[:n]), S, atol=1e-12 * scale)
+
+
+def test_fast_magnus_equals_magnus(point):
+    p, c = point
+    # same algorithm, products regrouped: rounding only (entries O(1..100))
+    np.testing.assert_allclose(monodromy(p, c, H, 64), magnus_monodromy(p, c, H, 64), atol=1e-11)
+
+
+@pytest.mark.slow
+def test_continuation_through_the_body_folds_converged_or_flagged(passenger):
+    """c2 = 50, z0 = 0.01, omega 7.3 -> 7.9 through both body-mode folds (7.48, 7.56
+    rad/s): the 16-harmonic branch of before was off by up to 2 z0 near 7.48-7.51 rad/s
+    (this test fails on it); now every point marked converged is an orbit of a
+    64-harmonic balance started from it (first 16 harmonics within 1e-8 z0)."""
+    car = passenger.replace(c2=50.0)
+    z0 = 0.01
+    b = continuation(car, z0, 7.3, 7.9, harmonics=16, ds=0.2, ds_max=0.5)
+    assert len(b.folds) == 2
+    assert b.converged.shape == b.omega.shape == b.harmonics_used.shape
+    assert b.harmonics_used.max() > 16  # the resonant 9th harmonic needs more
+    assert np.all(b.tail[b.converged] <= HarmonicBalance().tail_tol)
+    hb64 = HarmonicBalance(harmonics=64, max_harmonics=64)
+
+    @jax.jit
+    @jax.vmap
+    def move(h, w):
+        p = scaled_point(car, w, z0)
+        c0 = to_vec(pad_harmonics(h, 64), p.scale)
+        c, ok, _, _, _ = hb_solve(p, c0, 64, hb64)
+        v, v0 = c.reshape(2, -1), c0.reshape(2, -1)
+        low = np.r_[0:17, 65:81]  # mean, c_1..c_16, s_1..s_16
+        return jnp.max(jnp.abs(v[:, low] - v0[:, low])), ok
+
+    d, ok = (np.asarray(a) for a in move(b.harmonics, jnp.asarray(b.omega)))
+    conv = b.converged
+    assert conv.sum() >= 0.9 * len(conv)
+    assert np.all(ok[conv])
+    # 1e-8 z0: the corrector tolerance is 1e-9 and the 64-harmonic tail ~1e-11
+    assert d[conv].max() < 1e-8, d[conv].max()
+    assert np.all(np.isnan(b.max_floquet[~conv]))
