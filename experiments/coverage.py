@@ -15,7 +15,8 @@ joint Cramér-Rao bound. Two logs: the chirp of experiments/bench_fit.py (z0 = 5
 ``--duration`` seconds (default 20).
 
 Run: python experiments/coverage.py [--draws 100] [--duration 20] [--logs chirp,road]
-Prints a table per log, then one line of JSON.
+[--budget SECONDS] (stop each log's draws after that time; each draw is fitted by every
+estimator). Prints a table per log, then one line of JSON.
 """
 
 from __future__ import annotations
@@ -79,24 +80,42 @@ def summarize(est, se, joint, truth) -> dict:
     }
 
 
-def run_log(car, kind: str, draws: int, duration: float, estimators) -> dict:
+def run_log(car, kind: str, draws: int, duration: float, estimators, budget_s=None) -> dict:
+    """Fit every draw with every estimator (draw by draw, so that a time budget
+    ``budget_s`` [s] that stops the draws early leaves the estimators comparable)."""
     truth = truth_log(car, kind, duration)
     start = {n: float(getattr(car, n)) * OFF[n] for n in NAMES}
     tv = np.array([float(getattr(car, n)) for n in NAMES])
+    rec = {name: {"est": [], "se": [], "joint": [], "secs": [], "conv": []} for name in estimators}
+    t_begin = time.perf_counter()
+    for seed in range(draws):
+        log = noisy(truth, 1000 + seed)
+        for name in estimators:
+            t0 = time.perf_counter()
+            r = q.fit(car, log, init=start, **ESTIMATORS[name])
+            d = rec[name]
+            d["secs"].append(time.perf_counter() - t0)
+            d["est"].append([r.params[n] for n in NAMES])
+            d["se"].append([r.stderr[n] for n in NAMES])
+            d["joint"].append([r.stderr_cramer_rao_joint.get(n, np.nan) for n in NAMES])
+            d["conv"].append(bool(r.converged))
+        elapsed = time.perf_counter() - t_begin
+        print(f"{kind}: draw {seed + 1}/{draws} done, {elapsed:.0f} s", flush=True)
+        if budget_s is not None and elapsed > budget_s and seed + 1 >= 3:
+            break
     out = {}
     for name in estimators:
-        est, se, joint, secs = [], [], [], []
-        for seed in range(draws):
-            t0 = time.perf_counter()
-            r = q.fit(car, noisy(truth, 1000 + seed), init=start, **ESTIMATORS[name])
-            secs.append(time.perf_counter() - t0)
-            est.append([r.params[n] for n in NAMES])
-            se.append([r.stderr[n] for n in NAMES])
-            joint.append([r.stderr_cramer_rao_joint.get(n, np.nan) for n in NAMES])
-        s = summarize(np.array(est), np.array(se), np.array(joint), tv)
-        s["seconds_per_fit"] = float(np.median(secs))
+        d = rec[name]
+        n_draws = len(d["est"])
+        s = summarize(np.array(d["est"]), np.array(d["se"]), np.array(d["joint"]), tv)
+        s["seconds_per_fit"] = float(np.median(d["secs"]))
+        s["draws"] = n_draws
+        s["converged"] = int(np.sum(d["conv"]))
         out[name] = s
-        print(f"\n{kind}, {name}: {draws} draws, {np.median(secs):.1f} s per fit (median)")
+        print(
+            f"\n{kind}, {name}: {n_draws} draws ({s['converged']} converged), "
+            f"{s['seconds_per_fit']:.1f} s per fit (median)"
+        )
         print(
             f"{'':5s}{'scat/se':>9s}{'in 2se':>8s}{'in 3se':>8s}{'bias/se':>9s}{'scat/joint':>11s}"
         )
@@ -116,12 +135,15 @@ def main():
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--logs", default="chirp,road")
     ap.add_argument("--estimators", default=",".join(ESTIMATORS))
+    ap.add_argument(
+        "--budget", type=float, default=None, help="stop a log's draws after this many seconds"
+    )
     a = ap.parse_args()
     car = q.QuarterCar.preset("passenger")
     machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs"
     print(f"machine: {machine}; {a.draws} draws, {a.duration:g} s logs")
     res = {
-        kind: run_log(car, kind, a.draws, a.duration, a.estimators.split(","))
+        kind: run_log(car, kind, a.draws, a.duration, a.estimators.split(","), a.budget)
         for kind in a.logs.split(",")
     }
     print(json.dumps({"machine": machine, "draws": a.draws, "duration_s": a.duration} | res))

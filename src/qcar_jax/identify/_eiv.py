@@ -46,12 +46,19 @@ from ._grid_model import ground_velocity, rk4_interval, simulate_on_grid, stage_
 from ._logs import model_channels
 from ._problem import Problem, evaluate, n_used, residuals_jit
 
-CG_TOL = 1e-7
-"""Relative residual at which the conjugate-gradient solves of D stop."""
+CG_TOL = 1e-4
+"""Relative residual at which the conjugate-gradient solves D^-1 B^T stop. The Schur terms
+use the estimate that is second order in the solves' error (`schur_terms`), so 1e-4 gives
+them to ~1e-8."""
+CG_TOL_STEP = 1e-2
+"""Relative residual of the solve D^-1 g_s (the profile step): an inexact Newton step
+(forcing term 1e-2); the reduced gradient stays second-order accurate."""
 CG_MAXITER = 200
 """Most conjugate-gradient iterations per solve."""
-STEP_TOL = 1e-4
-"""The joint fit has converged when no parameter moves by more than this many bounds."""
+STEP_TOL = 1e-3
+"""The joint fit has converged when no parameter moves by more than this many bounds (the
+iterate is then within a small fraction of that of the optimum: Gauss-Newton on a nearly
+zero-residual problem converges fast)."""
 
 
 class Tangent(eqx.Module):
@@ -201,10 +208,10 @@ def _fft_size(n: int) -> int:
     return 1 << int(np.ceil(np.log2(2 * n)))
 
 
-def _pcg(Dv, prec, R, X0, tol, maxiter):
-    """Batched preconditioned conjugate gradients for D X = R (rows independent)."""
+def _pcg(Dv, prec, R, X0, tol, maxiter, bnorm):
+    """Batched preconditioned conjugate gradients for D X = R (rows independent), each row
+    to a residual norm ``tol * bnorm``."""
     dot = lambda a, b: jnp.sum(a * b, axis=1)
-    bnorm = jnp.sqrt(dot(R, R)) + 1e-300
     r = R - Dv(X0)
     zv = prec(r)
     state = (X0, r, zv, dot(r, zv), 0)
@@ -225,8 +232,8 @@ def _pcg(Dv, prec, R, X0, tol, maxiter):
         beta = jnp.where(rz > 0, rzn / jnp.where(rz > 0, rz, 1.0), 0.0)
         return x, r, zn + beta[:, None] * p, rzn, it + 1
 
-    x, *_, it = jax.lax.while_loop(cond, body, state)
-    return x, it
+    x, r, _, _, it = jax.lax.while_loop(cond, body, state)
+    return x, r, it
 
 
 @eqx.filter_jit
@@ -234,16 +241,19 @@ def profile_solve(tan: Tangent, sigma_z, W, add, X0, tol=CG_TOL, maxiter=CG_MAXI
     """The profile block's solves of one log: the right-hand sides R = sigma_z J_z^T W +
     ``add`` for cotangents ``W`` (B, N, C) (e.g. the Jacobian's columns and the residuals),
     and X = D^-1 R, D = sigma_z^2 J_z^T J_z + I, by batched preconditioned conjugate
-    gradients from ``X0`` (B, N), each row to a relative residual ``tol``; the
+    gradients from ``X0`` (B, N), each row to a relative residual ``tol`` (a number or one
+    per row); the
     preconditioner is D's circulant approximation (`_symbol`). Returns (R, X, iterations,
-    diag), ``diag`` = sigma_z^2 |J_z e_k|^2 for a sample k near the start (the typical
-    diagonal of D - I: sigma_z^2 trace(J_z^T J_z) ~ N diag)."""
+    diag, res), ``diag`` = sigma_z^2 |J_z e_k|^2 for a sample k near the start (the typical
+    diagonal of D - I: sigma_z^2 trace(J_z^T J_z) ~ N diag), ``res`` = R - D X (the CG
+    residual, for estimates second order in the solves' error)."""
     n = tan.t.shape[0]
     size = _fft_size(n)
     sym = _symbol(tan, sigma_z, size)
     p = sym - 1.0
     diag = (p[0] + 2.0 * jnp.sum(p[1:-1]) + p[-1]) / size  # Parseval
     R = sigma_z * jzt_batch(tan, W) + add
+    bnorm = jnp.sqrt(jnp.sum(R**2, axis=1)) + 1e-300
 
     def Dv(X):
         return sigma_z**2 * jzt_batch(tan, jz_batch(tan, X)) + X
@@ -251,8 +261,8 @@ def profile_solve(tan: Tangent, sigma_z, W, add, X0, tol=CG_TOL, maxiter=CG_MAXI
     def prec(r):
         return jnp.fft.irfft(jnp.fft.rfft(r, n=size) / sym, n=size)[:, :n]
 
-    X, it = _pcg(Dv, prec, R, X0, tol, maxiter)
-    return R, X, it, diag
+    X, res, it = _pcg(Dv, prec, R, X0, tol, maxiter, bnorm)
+    return R, X, it, diag, res
 
 
 def profile_logs(prob: Problem) -> list[int]:
@@ -318,14 +328,18 @@ def schur_terms(prob: Problem, u, r, J, s: dict, warm: dict | None = None) -> Sc
         add = np.zeros((P + 1, N))
         add[P] = s[k]
         X0 = np.zeros((P + 1, N)) if warm is None or k not in warm else warm[k]
-        R, X, it, dg = profile_solve(tan, sz, jnp.asarray(W), jnp.asarray(add), jnp.asarray(X0))
-        R, X = np.asarray(R), np.asarray(X)
+        tol = jnp.asarray(np.r_[np.full(P, CG_TOL), CG_TOL_STEP])
+        out = profile_solve(tan, sz, jnp.asarray(W), jnp.asarray(add), jnp.asarray(X0), tol)
+        R, X, it, dg, res = (np.asarray(a) for a in out)
+        # R^T D^-1 R to second order in the error of X: R X^T + X res^T (res = R - D X)
+        M = R @ X.T + X @ res.T
+        M = 0.5 * (M + M.T)
         Bt = R[:P]
         its = max(its, int(it))
         trace += N * float(dg)
         XB[k], Xg[k], tans[k], Bts[k] = X[:P], X[P], tan, Bt
-        S = S - Bt @ X[:P].T
-        g = g - Bt @ X[P]
+        S = S - M[:P, :P]
+        g = g - M[:P, P]
     S = 0.5 * (S + S.T)
     return SchurTerms(
         S=S, g=g, XB=XB, Xg=Xg, cg_iterations=its, tangents=tans, Bt=Bts, z_trace=trace
@@ -366,14 +380,16 @@ def eiv_solve(prob: Problem, u, *, steps: int = 30, callback=None, it0: int = 0,
     the parameter block; the profile step follows from it without new solves, so a
     rejected step costs one residual evaluation). Stops when no parameter moves by more
     than `STEP_TOL` of its joint bound. Returns a dict {u, s (per profile log), zeta,
-    problem (driven by zeta), r, J, terms (`SchurTerms` at the optimum), iterations,
-    converged, cg_iterations}. ``first``: the `SchurTerms` at ``u`` with the measured
-    profile if already known (`stage_uncertainty` computes them)."""
+    problem (driven by zeta), r, J, terms (`SchurTerms` at the optimum, or at the last
+    iterate when that moved u by < `STEP_TOL` bounds), iterations, converged,
+    cg_iterations, moves (per step the largest parameter move in joint bounds)}.
+    ``first``: the `SchurTerms` at ``u`` with the measured profile if already known
+    (`stage_uncertainty` computes them)."""
     ks = profile_logs(prob)
     zm = {k: np.asarray(prob.logs[k].z) for k in ks}
     s = {k: np.zeros(prob.logs[k].n_samples) for k in ks}
     u = np.asarray(u, dtype=float)
-    lam, converged, it, warm, cg = 0.0, False, 0, None, 0
+    lam, converged, it, warm, cg, moves = 0.0, False, 0, None, 0, []
     nu = n_used(prob)
     for it in range(1, steps + 1):
         pz = with_profile(prob, {k: zm[k] + float(prob.logs[k].sigma_z) * s[k] for k in ks})
@@ -402,13 +418,15 @@ def eiv_solve(prob: Problem, u, *, steps: int = 30, callback=None, it0: int = 0,
         lam = lam / 10.0 if lam > 1e-6 else 0.0
         if callback is not None:
             callback(it0 + it, lossn / nu)
-        if np.max(np.abs(du[: prob.n_params]) / se[: prob.n_params]) < STEP_TOL:
+        moves.append(float(np.max(np.abs(du[: prob.n_params]) / se[: prob.n_params])))
+        if moves[-1] < STEP_TOL:
             converged = True
             break
     zeta = {k: zm[k] + float(prob.logs[k].sigma_z) * s[k] for k in ks}
     pz = with_profile(prob, zeta)
     r, J = evaluate(u, pz)
-    st = schur_terms(pz, u, r, J, s, warm)
+    if not converged:  # else the last step moved u by < STEP_TOL bounds: keep its terms
+        st = schur_terms(pz, u, r, J, s, warm)
     return {
         "u": u,
         "s": s,
@@ -420,25 +438,29 @@ def eiv_solve(prob: Problem, u, *, steps: int = 30, callback=None, it0: int = 0,
         "iterations": it,
         "converged": converged,
         "cg_iterations": max(cg, st.cg_iterations),
+        "moves": moves,
     }
+
+
+@eqx.filter_jit
+def sigma_jzt(tan: Tangent, sigma_z, w):
+    """sigma_z J_z^T w (N,) for one cotangent ``w`` (N, C) (compiled)."""
+    return sigma_z * jzt_product(tan, w)
 
 
 def shift_joint(prob: Problem, terms: SchurTerms, J, delta, cov_u):
     """The move of the joint estimate (in u) caused by a perturbation ``delta`` of the
     weighted output residuals (e.g. the fit model's own error), to first order:
     -S^-1 (J^T delta - sum_k B_k D_k^-1 sigma_z J_z,k^T delta_k), with ``cov_u`` = S^-1 and
-    the tangents of ``terms`` (one more profile solve per log)."""
+    the tangents and solves D^-1 B^T of ``terms`` (one transposed tangent scan per log)."""
     g = J.T @ delta
     rows = _log_rows(prob)
     for k, tan in terms.tangents.items():
         lg = prob.logs[k]
         N, C = lg.n_samples, len(lg.channels)
-        B = terms.Bt[k].shape[0] + 1  # the batch of `schur_terms` (no new compilation)
-        W = np.zeros((B, N, C))
-        W[0] = delta[rows[k]].reshape(N, C)
-        zero = jnp.zeros((B, N))
-        _, X, _, _ = profile_solve(tan, lg.sigma_z, jnp.asarray(W), zero, zero)
-        g = g - terms.Bt[k] @ np.asarray(X)[0]
+        w = sigma_jzt(tan, lg.sigma_z, jnp.asarray(delta[rows[k]].reshape(N, C)))
+        # B D^-1 w = (D^-1 B^T)^T w: the solves XB of `schur_terms`, no new one
+        g = g - terms.XB[k] @ np.asarray(w)
     return -cov_u @ g
 
 
