@@ -19,7 +19,10 @@ pytestmark = pytest.mark.skipif(QCAR is None, reason="the qcar console script is
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
-    e = dict(os.environ, QCAR_CACHE_DIR=str(tmp_path_factory.mktemp("jaxcache")))
+    # the suite's persistent cache where one is set: the in-process tests (same EQX_ON_ERROR
+    # mode as the console script, see conftest.py) and earlier runs have compiled these programs
+    cache = os.environ.get("QCAR_TEST_CACHE_DIR") or str(tmp_path_factory.mktemp("jaxcache"))
+    e = dict(os.environ, QCAR_CACHE_DIR=cache)
     for k in ("EQX_ON_ERROR", "QCAR_DEBUG", "JAX_PLATFORMS"):
         e.pop(k, None)
     return e

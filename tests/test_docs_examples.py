@@ -9,6 +9,9 @@ import re
 
 import pytest
 
+# each block compiles its own programs and shares little with the others: let the two xdist
+# workers of a whole-suite run take them one by one (tests/conftest.py)
+SPLIT_ACROSS_WORKERS = True
 DOC = pathlib.Path(__file__).resolve().parents[1] / "docs" / "examples.md"
 BLOCKS = re.findall(r"^## (.+?)\n.*?^```python\n(.*?)^```", DOC.read_text(), re.M | re.S)
 

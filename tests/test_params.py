@@ -34,7 +34,7 @@ def test_mu1_zero_limit_is_linear():
     assert float(kap) == float(car.k1)
 
 
-def test_no_equilibrium_rejected():
+def test_no_equilibrium_rejected(eqx_raise):
     car = qj.QuarterCar.preset("passenger")
     lim = float(car.k1**2 / (4 * car.weight))
     with pytest.raises(qj.QcarInputError, match=r"no static equilibrium.*mu1 must be <= "):

@@ -120,7 +120,7 @@ def test_tension_flagged(passenger):
     np.testing.assert_array_equal(np.asarray(sim.x1 > 0).mean(), float(sim.tension_fraction))
 
 
-def test_max_steps_is_an_error(passenger):
+def test_max_steps_is_an_error(passenger, eqx_raise):
     road = qj.Harmonic(z0=0.01, omega=30.0)
     sim = qj.simulate(passenger, road, 5.0, max_steps=50, throw=False)
     assert sim.result == diffrax.RESULTS.max_steps_reached

@@ -20,11 +20,12 @@ the library never changes global JAX settings). Conventions: docs/model.md.
 from ._lazy import lazy_exports
 
 _EXPORTS = {
+    "._distributed": ("initialize_distributed",),
     "._errors": ("QcarInputError",),
     "._io": ("read_table",),
     "._version": ("__version__",),
     ".identify._fit": ("fit",),
-    ".identify._fleet": ("fit_fleet",),
+    ".identify._fleet": ("fit_fleet", "fit_fleet_distributed"),
     ".identify._logs": (
         "Log",
         "estimate_noise",
@@ -38,7 +39,14 @@ _EXPORTS = {
     ".identify._stepped_sine": ("fit_stepped_sine", "read_stepped_sine"),
     ".model._presets": ("PARAM_NAMES", "PRESETS"),
     ".model._car": ("QuarterCar", "validate"),
-    ".model._equations": ("accelerations", "mechanical_energy", "tire_force", "vector_field"),
+    ".model._equations": (
+        "CONTACTS",
+        "accelerations",
+        "in_contact",
+        "mechanical_energy",
+        "tire_force",
+        "vector_field",
+    ),
     ".model._linear": ("linear_response",),
     ".model._normal_form": ("EIGENVECTOR_SCALING", "NormalForm", "normal_form"),
     ".model._roads": (
@@ -74,6 +82,7 @@ _EXPORTS = {
     ".ride._metrics": (
         "METRIC_NAMES",
         "Metrics",
+        "liftoff_probability",
         "road_metrics",
         "simulated_metrics",
         "white_noise_metrics",
@@ -86,6 +95,7 @@ _EXPORTS = {
         "ClosedForm",
         "asymptotic_steady_state",
         "asymptotic_sweep",
+        "liftoff_amplitude",
     ),
     ".steady._continuation": ("Branch", "continuation", "sweep_up_down"),
     ".steady._harmonics": ("ChannelHarmonics", "Harmonics"),
@@ -110,6 +120,13 @@ _EXPORTS = {
     ".steady._result": ("SteadyState", "SteadyStateResults"),
     ".steady._steady_state": ("steady_state",),
     ".steady._sweep": ("exact_sweep",),
-    ".transient._simulate": ("SIMULATE_COLUMNS", "Simulation", "equilibrium_state", "simulate"),
+    ".steady._distributed": ("distributed_asymptotic_sweep", "distributed_exact_sweep"),
+    ".transient._simulate": (
+        "CONTACT_COLUMN",
+        "SIMULATE_COLUMNS",
+        "Simulation",
+        "equilibrium_state",
+        "simulate",
+    ),
 }
 __getattr__, __dir__, __all__ = lazy_exports(__name__, _EXPORTS)

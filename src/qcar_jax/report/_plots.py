@@ -33,13 +33,14 @@ def _plot_exact_sweep(ax, om, r, i: int, ref: float) -> None:
     a = np.asarray(r.harmonics.amplitude(1))[:, i]
     conv = np.asarray(r.converged)
     stab = np.asarray(r.stable)
+    _shade_airborne(ax, om, r)
     ax.plot(
         om,
-        np.where(conv, a, np.nan) / ref,
+        np.where(conv & stab, a, np.nan) / ref,
         "-",
         color="C0",
         lw=1.5,
-        label="exact (harmonic 1)",
+        label="exact (harmonic 1), stable",
     )
     if r.harmonics.cos.shape[-1] >= 2:
         a2 = np.asarray(r.harmonics.amplitude(2))[:, i]
@@ -54,7 +55,8 @@ def _plot_exact_sweep(ax, om, r, i: int, ref: float) -> None:
         )
     un = conv & ~stab
     if un.any():
-        ax.plot(om[un], a[un] / ref, "x", color="C3", ms=5, label="exact: unstable")
+        ax.plot(om, np.where(un, a, np.nan) / ref, "--", color="C3", lw=1.5)
+        ax.plot(om[un], a[un] / ref, "x", color="C3", ms=4, label="exact: unstable")
     ten = np.asarray(r.tire_tension)
     if ten.any():
         ax.plot(om[ten], a[ten] / ref, ".", color="C1", ms=3, label="exact: tire tension")
@@ -62,6 +64,23 @@ def _plot_exact_sweep(ax, om, r, i: int, ref: float) -> None:
         for x in om[~conv]:
             ax.axvline(x, color="k", lw=0.3, alpha=0.3)
         ax.plot([], [], color="k", lw=0.5, label="exact: not converged / escaped")
+
+
+def _shade_airborne(ax, om, r) -> None:
+    """Shade the frequency bands where the wheel leaves the road (an exact sweep with
+    unilateral contact: airborne fraction > 0), each run of points from its first to its
+    last airborne frequency."""
+    if getattr(r, "flight", None) is None:
+        return
+    air = np.nan_to_num(np.asarray(r.airborne_fraction, dtype=float)) > 0
+    if not air.any():
+        return
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], air.astype(int), [0]])))
+    for k, (lo, hi) in enumerate(zip(edges[::2], edges[1::2] - 1, strict=True)):
+        ax.axvspan(
+            om[lo], om[hi], color="C1", alpha=0.15, lw=0,
+            label="airborne: the wheel leaves the road" if k == 0 else None,
+        )
 
 
 def _plot_asymptotic_sweep(ax, om, r, i: int, ref: float) -> None:
@@ -117,7 +136,8 @@ def plot_simulation(cols: dict, path: str, *, static=None) -> None:
     """Draw the ``qcar simulate`` columns (`simulation_table`) to the PNG ``path`` against
     t [s]: the road z, the tire deflection dx1 = x1 - x1s and the body displacement
     dx2 = x2 - x2s from the static equilibrium (x1s, x2s) [mm] (docs/model.md); the
-    accelerations a1, a2 [m/s^2]; the tire load [kN]. ``static``: the car's
+    accelerations a1, a2 [m/s^2]; the tire load [kN]; with a ``contact`` column the airborne
+    samples are shaded. ``static``: the car's
     ``static_equilibrium()`` (default: the first sample, where a simulation from rest in
     equilibrium on z(0) has x1 = x1s and x2 = x2s + z(0))."""
     plt = _pyplot()
@@ -140,6 +160,20 @@ def plot_simulation(cols: dict, path: str, *, static=None) -> None:
     ax[2].axhline(0, color="k", lw=0.5)
     ax[2].set_ylabel("tire load [kN]")
     ax[2].set_xlabel("t [s]")
+    if "contact" in cols:  # unilateral contact: shade the samples where the wheel flies
+        air = np.asarray(cols["contact"]) == 0
+        for a in ax:
+            a.fill_between(
+                t,
+                0,
+                1,
+                where=air,
+                transform=a.get_xaxis_transform(),
+                color="0.85",
+                lw=0,
+                label="airborne" if a is ax[2] else None,
+            )
+        ax[2].legend(loc="upper right", fontsize=8)
     fig.suptitle("qcar simulate")
     save_figure(fig, path)
     plt.close(fig)
@@ -147,34 +181,40 @@ def plot_simulation(cols: dict, path: str, *, static=None) -> None:
 
 def plot_fit(res: FitResult, logs: Sequence[Log], path: str) -> None:
     """Draw a fit to the PNG ``path``: measured vs fitted channels (left) and residuals
-    (right), per log and channel (at most 12 rows), in the channels' SI units."""
+    (right), per log and channel (at most 12 rows), in the channels' SI units; for an
+    errors-in-variables fit first a row per log with the estimated ground profile against
+    the measured z (left) and their difference (right)."""
     plt = _pyplot()
-    rows = [(k, i, c) for k, lg in enumerate(logs) for i, c in enumerate(lg.channels)][:12]
+    prof = [(k, None, "z") for k in sorted(res.profile)] if res.profile else []
+    rows = prof + [(k, i, c) for k, lg in enumerate(logs) for i, c in enumerate(lg.channels)]
+    rows = rows[:12]
     fig, axes = plt.subplots(
         len(rows), 2, figsize=(11, 1.9 * len(rows) + 0.6), sharex="col", squeeze=False
     )
     models = {}
     for row, (k, i, c) in enumerate(rows):
-        if k not in models:
-            models[k] = fitted_channels(res, k)
         lg = logs[k]
         t = np.asarray(lg.t)
-        y = np.asarray(lg.y[:, i])
-        m = models[k][:, i]
+        if i is None:  # the profile row
+            y, m, labels = np.asarray(lg.z), res.profile[k], ("measured z", "estimated profile")
+        else:
+            if k not in models:
+                models[k] = fitted_channels(res, k)
+            y, m, labels = np.asarray(lg.y[:, i]), models[k][:, i], ("measured", "fitted")
         ax, axr = axes[row]
-        ax.plot(t, y, ".", ms=1.5, color="0.5", label="measured")
-        ax.plot(t, m, "-", lw=0.8, color="C0", label="fitted")
+        ax.plot(t, y, ".", ms=1.5, color="0.5", label=labels[0])
+        ax.plot(t, m, "-", lw=0.8, color="C2" if i is None else "C0", label=labels[1])
         unit = CHANNEL_UNITS.get(c, "")
         ax.set_ylabel(f"{c} [{unit}]" + (f"\n{k}" if len(logs) > 1 else ""), fontsize=8)
         axr.plot(t, y - m, lw=0.5, color="C3")
         axr.axhline(0, color="k", lw=0.5)
-        axr.set_ylabel(f"residual [{unit}]", fontsize=8)
-        if row == 0:
+        axr.set_ylabel(f"{'z - profile' if i is None else 'residual'} [{unit}]", fontsize=8)
+        if row == 0 or (i is not None and row == len(prof)):
             ax.legend(loc="upper right", fontsize=7)
     axes[-1][0].set_xlabel("t [s]")
     axes[-1][1].set_xlabel("t [s]")
     fitted = ", ".join(f"{n} = {res.params[n]:.5g} ± {res.stderr[n]:.2g}" for n in res.fit)
-    fig.suptitle(f"qcar fit: {fitted}", fontsize=9)
+    fig.suptitle(f"qcar fit ({res.estimator}): {fitted}", fontsize=9)
     save_figure(fig, path)
     plt.close(fig)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..model._car import QuarterCar
+from ..model._equations import LIFT_OFF_HINT
 from ..model._normal_form import normal_form
 from ..steady._asymptotic import asymptotic_sweep
 from ..steady._harmonics import Harmonics
@@ -19,6 +20,8 @@ from ..steady._sweep import exact_sweep
 
 EXACT_FLAGS = ("converged", "stable", "max_floquet", "tire_tension", "escaped")
 ASYMPTOTIC_FLAGS = ("valid", "tire_tension")
+#: the sweep CSV column of the closed form's lift-off onset amplitude z0 [m]
+LIFTOFF_COLUMN = "closed_form_liftoff_z0"
 
 
 def sweep_results(
@@ -29,17 +32,20 @@ def sweep_results(
     method: str,
     order: int,
     harmonics: int,
-    exact_method: str = "harmonic-balance",
+    exact_method: str | None = None,
     chunk_size: int = 2048,
     quiet: bool = False,
 ) -> dict:
     """Run the sweep(s) of ``method`` (``"asymptotic"``, ``"exact"`` or ``"both"``) for
     z = z0 cos(omega t), z0 [m], omegas [rad/s]; returns ``{"asym": ..., "exact": ...}``
     (None for a method not run). ``order``: asymptotic order N; ``harmonics``: H of the
-    exact solution; ``quiet`` turns the exact sweep's progress bar off."""
-    out = {"asym": None, "exact": None}
+    exact solution; ``exact_method`` None: the default of the car's contact model
+    (harmonic balance; shooting with the switches located for unilateral contact);
+    ``quiet`` turns the exact sweep's progress bar off. The dict also holds ``"contact"``
+    (the car's contact model)."""
+    out = {"asym": None, "exact": None, "contact": car.contact}
     if method in ("asymptotic", "both"):
-        out["asym"] = asymptotic_sweep(car, np.asarray(omegas), z0, order=order)
+        out["asym"] = asymptotic_sweep(car, np.asarray(omegas), z0, order=order, liftoff=True)
     if method in ("exact", "both"):
         out["exact"] = exact_sweep(
             car,
@@ -99,6 +105,14 @@ def sweep_table(omegas, results: dict, harmonics: int) -> tuple[list[str], dict]
         cols.update(sweep_columns(r.harmonics, harmonics, pre))
         for f in flags:
             cols[pre + f] = np.asarray(getattr(r, f), dtype=float)
+        if key == "asym" and r.expansion.liftoff_z0 is not None:
+            # the closed form's lift-off onset amplitude [m] at each omega (docs/formats.md)
+            header.append(LIFTOFF_COLUMN)
+            cols[LIFTOFF_COLUMN] = np.asarray(r.expansion.liftoff_z0, dtype=float)
+        if key == "exact" and results.get("contact") == "unilateral":
+            # fraction of the period with the wheel off the road (docs/sweeps.md)
+            header.append(pre + "airborne_fraction")
+            cols[pre + "airborne_fraction"] = np.asarray(r.airborne_fraction, dtype=float)
     return header, cols
 
 
@@ -125,10 +139,16 @@ def sweep_warnings(results: dict) -> list[str]:
             lines.append(
                 f"{uns} of {n} converged points are unstable (max |Floquet multiplier| > 1)"
             )
+        fly = int(np.sum(np.nan_to_num(np.asarray(r.airborne_fraction)) > 0))
+        if fly:
+            lines.append(
+                f"the wheel leaves the road at {fly} of {n} points (largest airborne fraction "
+                f"{np.nanmax(np.asarray(r.airborne_fraction)):.3f} of the period)"
+            )
         if ten:
             lines.append(
                 f"the tire is in tension (x1 > 0) somewhere on the orbit at {ten} of {n} "
-                "points; a real tire would lift off"
+                f"points; {LIFT_OFF_HINT}"
             )
     r = results["asym"]
     if r is not None:

@@ -5,6 +5,12 @@ state (u1, u2, u1', u2'), is integrated over one period by the fourth-order Magn
 method (two Gauss points per step, matrix exponentials), which is exact for mu1 = 0 and
 agrees with the shooting monodromy to ~1e-9 at 64 steps. Matrix products only (no LAPACK
 call) except the eigenvalues of `floquet_multipliers`.
+
+Unilateral contact: the tire force is continuous at lift-off and touchdown (u1 = gap), only
+its derivative jumps, so the variational equation has a piecewise Jacobian (tire stiffness
+0 in flight) and the monodromy needs no saltation matrix at transversal switches. Magnus
+steps that straddle a switch are only first-order accurate there: along an orbit with
+flight phases these multipliers are approximate (`Shooting` locates the switches).
 """
 
 from __future__ import annotations
@@ -23,7 +29,10 @@ def first_order_matrix(p: ScaledPoint, u1):
     om = p.omega
     minv = 1.0 / jnp.stack([p.m1, p.m2])
     u1c = jnp.clip(u1, -p.ulim, p.ulim) * (jnp.abs(u1) < p.ulim)
-    Kt = K.at[0, 0].set(tire_increment_stiffness(p.kap, p.mus, u1c) + p.k2)
+    kt = tire_increment_stiffness(p.kap, p.mus, u1c)
+    if p.unilateral:  # the piecewise Jacobian: no tire stiffness in flight
+        kt = jnp.where(u1 > p.gap, 0.0, kt)
+    Kt = K.at[0, 0].set(kt + p.k2)
     top = jnp.concatenate([jnp.zeros((2, 2)), jnp.eye(2)], 1)
     bot = jnp.concatenate([-Kt * minv[:, None] / om**2, -C * minv[:, None] / om], 1)
     return jnp.concatenate([top, bot], 0)

@@ -17,10 +17,11 @@ import jax.numpy as jnp
 from .._checks import warn_if_float32
 from ..model._car import QuarterCar
 from ._asymptotic import asymptotic_steady_state
+from ._contact_shooting import sampled_flight
 from ._floquet import floquet_multipliers
 from ._harmonics import Harmonics, pad_harmonics
 from ._method import AbstractSteadyStateMethod
-from ._result import RESULTS, SolverStats, Stability, SteadyState, where_result
+from ._result import RESULTS, Flight, SolverStats, Stability, SteadyState, where_result
 from ._scaled import ScaledPoint, linear_guess, scaled_point, to_vec
 
 #: harmonics reported by the exact methods unless asked otherwise
@@ -75,15 +76,21 @@ def start_vector(car: QuarterCar, omega, z0, guess: Harmonics | None, H_hb: int,
     return to_vec(pad_harmonics(guess, H_hb), p.scale)
 
 
-def orbit_result(p: ScaledPoint, z0, harm, Phi, u1s, w, conv, dn, it, left, lapack=True):
+def orbit_result(
+    p: ScaledPoint, z0, harm, Phi, u1s, w, conv, dn, it, left, lapack=True, flight=None
+):
     """The `SteadyState` of an exact method's last iterate (flags as documented there).
 
     ``harm``: `Harmonics` [m]; ``Phi``: monodromy; ``u1s``: scaled u1 samples over a
     period; ``w``: scaled state at tau = 0; ``conv``: Newton converged; ``dn``: last step;
-    ``it``: iterations; ``left``: an iterate left the potential well.
+    ``it``: iterations; ``left``: an iterate left the potential well; ``flight``:
+    (airborne fraction, flights) when the method located the switches (default: from
+    ``u1s`` taken as uniform samples, `sampled_flight`).
     """
     mult = floquet_multipliers(Phi, lapack)
     x1 = p.x1s + p.scale * u1s
+    frac, nfl = sampled_flight(p, u1s) if flight is None else flight
+    gap_max = jnp.maximum(jnp.max(x1), 0.0) if p.unilateral else jnp.zeros_like(p.x1s)
     out_of_well = jnp.where(p.mus > 0, u1s < p.usad, u1s > p.usad)
     escaped = jnp.any(out_of_well) | ~jnp.all(jnp.isfinite(u1s)) | ~jnp.isfinite(dn)
     converged = conv & ~escaped & jnp.all(jnp.isfinite(Phi))
@@ -97,7 +104,7 @@ def orbit_result(p: ScaledPoint, z0, harm, Phi, u1s, w, conv, dn, it, left, lapa
         z0=jnp.asarray(z0, dtype=float),
         harmonics=nanh,
         converged=converged,
-        tire_tension=converged & (jnp.max(x1) > 0),
+        tire_tension=converged & (jnp.max(x1) > 0) & (not p.unilateral),
         escaped=escaped,
         x1_min=jnp.where(converged, jnp.min(x1), jnp.nan),
         x1_max=jnp.where(converged, jnp.max(x1), jnp.nan),
@@ -110,5 +117,10 @@ def orbit_result(p: ScaledPoint, z0, harm, Phi, u1s, w, conv, dn, it, left, lapa
         ),
         stats=SolverStats(
             iterations=it, newton_step=dn, state0=jnp.where(converged, state0, jnp.nan)
+        ),
+        flight=Flight(
+            airborne_fraction=jnp.where(converged, frac, jnp.nan),
+            flights=jnp.where(converged, nfl, -1),
+            max_gap=jnp.where(converged, gap_max, jnp.nan),
         ),
     )

@@ -6,9 +6,9 @@ equilibrium, docs/model.md), one set of flags with the same meaning for every me
 status code ``result`` (a `RESULTS` item, in the manner of ``diffrax.RESULTS``) saying why
 a point is not trusted. What only one kind of method computes sits in optional sub-PyTrees
 (None for the other methods): `Stability` (Floquet multipliers of an exact orbit),
-`SolverStats` (Newton iterations of an exact method) and `Expansion` (the closed form's
-order and validity diagnostics); properties forward their fields, so ``r.max_floquet`` or
-``r.truncation_ratio`` read as before.
+`SolverStats` (Newton iterations of an exact method), `Flight` (contact loss on an exact
+orbit) and `Expansion` (the closed form's order and validity diagnostics); properties
+forward their fields, so ``r.max_floquet`` or ``r.truncation_ratio`` read as before.
 """
 
 from __future__ import annotations
@@ -97,15 +97,36 @@ class Expansion(eqx.Module):
     order-2 term). ``escape_margin``: 1 - excursion of xi1 toward the saddle of the tire
     potential / the saddle distance kappa/|mu1| (1 far, 0 at the saddle).
     ``resonance_ratio`` (..., 2): per mode, backbone shift at this amplitude over the
-    distance to the damped linear resonance.
+    distance to the damped linear resonance. ``liftoff_z0`` [m]: the road amplitude at
+    which the series' tire first loses contact at this omega (min over the period of x1
+    reaches 0; NaN where the series has no such amplitude or about the origin). A field
+    the caller did not ask for (``diagnostics``, ``tire_force``, ``liftoff`` options of
+    `ClosedForm`) is None.
     """
 
     order: int = eqx.field(static=True)
     about: str = eqx.field(static=True)
-    tire_force: ChannelHarmonics
-    truncation_ratio: jnp.ndarray
-    escape_margin: jnp.ndarray
-    resonance_ratio: jnp.ndarray
+    tire_force: ChannelHarmonics | None
+    truncation_ratio: jnp.ndarray | None
+    escape_margin: jnp.ndarray | None
+    resonance_ratio: jnp.ndarray | None
+    liftoff_z0: jnp.ndarray | None = None
+
+
+class Flight(eqx.Module):
+    """Contact loss along an exact periodic orbit (unilateral contact; all zero for the
+    bilateral model, whose tire never leaves the road: see ``tire_tension`` there).
+
+    ``airborne_fraction``: fraction of the period with the wheel off the road (x1 > 0);
+    exact (from the located switching times) for `Shooting`, from the collocation samples
+    (linear interpolation of the crossings) for `HarmonicBalance`. ``flights``: lift-offs
+    per period. ``max_gap``: largest gap x1 between tire and road over the period [m]
+    (0 without flight).
+    """
+
+    airborne_fraction: jnp.ndarray
+    flights: jnp.ndarray
+    max_gap: jnp.ndarray
 
 
 class SteadyState(eqx.Module):
@@ -129,6 +150,7 @@ class SteadyState(eqx.Module):
         stability: `Stability` (exact methods) or None.
         stats: `SolverStats` (exact methods) or None.
         expansion: `Expansion` (closed form) or None.
+        flight: `Flight` (exact methods: airborne fraction, flights, largest gap) or None.
     """
 
     omega: jnp.ndarray
@@ -143,6 +165,7 @@ class SteadyState(eqx.Module):
     stability: Stability | None = None
     stats: SolverStats | None = None
     expansion: Expansion | None = None
+    flight: Flight | None = None
 
     @property
     def valid(self):
@@ -184,6 +207,18 @@ class SteadyState(eqx.Module):
     def state0(self):
         return self._part("stats").state0
 
+    @property
+    def airborne_fraction(self):
+        return self._part("flight").airborne_fraction
+
+    @property
+    def flights(self):
+        return self._part("flight").flights
+
+    @property
+    def max_gap(self):
+        return self._part("flight").max_gap
+
     # closed form ------------------------------------------------------------------
     @property
     def order(self) -> int:
@@ -208,6 +243,10 @@ class SteadyState(eqx.Module):
     @property
     def resonance_ratio(self):
         return self._part("expansion").resonance_ratio
+
+    @property
+    def liftoff_z0(self):
+        return self._part("expansion").liftoff_z0
 
     # derived channels (every method) ----------------------------------------------
     @property

@@ -11,6 +11,10 @@ with ' = d/dtau, M, C, Ke and f those of `model._equations` (`linear_matrices`,
 `harmonic_forcing`) about the equilibrium's tangent tire stiffness kappa. No checks, no
 host callbacks: a car without a static equilibrium gives NaN (flagged by the solvers).
 
+Contact (`QuarterCar.contact`, static): with the unilateral model the tire force vanishes
+while the wheel is airborne, x1 > 0, i.e. u1 > gap = -x1s / z0 (the scaled lift-off
+increment); `tire_term` is the one scaled tire law of every exact method.
+
 Harmonic-balance coefficient vectors: per channel [mean, c_1..c_H, s_1..s_H] of u, the
 two channels (u1, u2) concatenated, length 2 (2H + 1).
 """
@@ -21,7 +25,12 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from ..model._car import QuarterCar
-from ..model._equations import harmonic_forcing, linear_matrices
+from ..model._equations import (
+    harmonic_forcing,
+    is_unilateral,
+    linear_matrices,
+    tire_increment_stiffness,
+)
 from ..model._linear import harmonic_response
 from ._harmonics import Harmonics
 
@@ -40,11 +49,21 @@ class ScaledPoint(eqx.Module):
     scale: jnp.ndarray  # z0 (or 1 when z0 = 0)
     x1s: jnp.ndarray
     ulim: jnp.ndarray  # clip of u1 in the quadratic term (3x the saddle distance)
-    usad: jnp.ndarray  # signed saddle position in u (inf for mu1 = 0)
+    usad: jnp.ndarray  # signed saddle position in u (inf for mu1 = 0 or in flight)
+    gap: jnp.ndarray  # scaled lift-off increment -x1s / scale (> 0): airborne for u1 > gap
+    contact: str = eqx.field(static=True, default="bilateral")
+
+    @property
+    def unilateral(self) -> bool:
+        """True for the unilateral contact model (static)."""
+        return self.contact == "unilateral"
 
 
 def scaled_point(car: QuarterCar, omega, z0) -> ScaledPoint:
-    """The `ScaledPoint` of ``car`` at omega [rad/s], z0 [m] (pure: NaN without equilibrium)."""
+    """The `ScaledPoint` of ``car`` at omega [rad/s], z0 [m] (pure: NaN without equilibrium).
+
+    Unilateral contact: a saddle of the tire potential on the airborne side (mu1 < 0) does
+    not exist (no tire force there), so ``usad`` is then +inf."""
     omega = jnp.asarray(omega, dtype=float)
     z0 = jnp.asarray(z0, dtype=float)
     x1s, _, kap = car.static_equilibrium()  # no host callback; NaN where none exists
@@ -53,8 +72,34 @@ def scaled_point(car: QuarterCar, omega, z0) -> ScaledPoint:
     mus = car.mu1 * scale
     safe = jnp.where(mus == 0, 1.0, mus)
     usad = jnp.where(mus == 0, jnp.inf, -kap / safe)
+    gap = -x1s / scale
+    uni = is_unilateral(car)
+    if uni:
+        usad = jnp.where(usad > gap, jnp.inf, usad)
     ulim = 3.0 * jnp.abs(usad)
-    return ScaledPoint(omega, car.m1, car.m2, car.k2, car.c2, kap, mus, amp, scale, x1s, ulim, usad)
+    return ScaledPoint(
+        omega, car.m1, car.m2, car.k2, car.c2, kap, mus, amp, scale, x1s, ulim, usad, gap,
+        contact="unilateral" if uni else "bilateral",
+    )
+
+
+def tire_term(p: ScaledPoint, u1):
+    """(n, dn): the tire's restoring force beyond the linear kappa u1 (scaled, / z0) and its
+    derivative in u1, at scaled tire increments u1 (any shape).
+
+    Bilateral: mu1 z0 u1^2 (u1 clipped to +-ulim, beyond which the orbit has escaped);
+    unilateral: the same where u1 <= gap (bit for bit, so below lift-off both models agree
+    to rounding) and the constant lift-off value minus kappa u1 in flight (u1 > gap), where
+    the total increment `tire_increment` stays at its lift-off value W / z0.
+    """
+    u1c = jnp.clip(u1, -p.ulim, p.ulim)
+    n = p.mus * u1c**2
+    dn = tire_increment_stiffness(0.0, p.mus, u1c * (jnp.abs(u1) < p.ulim))
+    if p.unilateral:
+        fly = u1 > p.gap
+        n = jnp.where(fly, p.kap * p.gap + p.mus * p.gap**2 - p.kap * u1, n)
+        dn = jnp.where(fly, -p.kap, dn)
+    return n, dn
 
 
 def scaled_matrices(p: ScaledPoint):

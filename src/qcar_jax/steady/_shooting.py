@@ -19,10 +19,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..model._equations import tire_increment_stiffness
+from ._contact_shooting import contact_shoot, flight_summary, start_switches
 from ._harmonic_balance import HarmonicBalance, hb_solve
 from ._harmonics import Harmonics
 from ._linear_solve import solve_linear, varying
 from ._orbit import AbstractPeriodicMethod, orbit_result
+from ._result import where_result
 from ._scaled import ScaledPoint, scaled_forcing, scaled_point, state_from_vec, vec_from_quadrature
 
 
@@ -37,6 +39,17 @@ class Shooting(AbstractPeriodicMethod):
     ``start``: ``"harmonic-balance"`` (default: HB from the start guess, then
     shooting) or ``"guess"`` (shoot directly from the start guess); ``hb`` the HB
     options; ``samples`` orbit samples per period for the tension/escape flags.
+
+    Unilateral contact (``car.contact == "unilateral"``, `._contact_shooting`): the
+    period is cut at the located lift-off and touchdown times, which are Newton unknowns
+    beside the initial state, and each smooth segment is integrated by ``steps`` fixed
+    Dopri8 steps per period in all (spread in proportion to the segments' lengths); at
+    most ``max_flights`` flights per period; a point is converged when the Newton step
+    (state in z0, switching times in rad) is below ``tol``, the summed embedded error
+    estimate below ``err_tol`` (z0) and the orbit stays on each segment's side of the
+    switching surface. Where the harmonic-balance start is itself converged (no flight,
+    or one too short to show in its tail) its result is kept, bit for bit that of
+    ``hb`` (so below lift-off both contact models give identical results).
     """
 
     solver: diffrax.AbstractSolver = eqx.field(static=True, default=diffrax.Dopri8())
@@ -48,6 +61,9 @@ class Shooting(AbstractPeriodicMethod):
     start: str = eqx.field(static=True, default="harmonic-balance")
     hb: HarmonicBalance = eqx.field(static=True, default=HarmonicBalance())
     samples: int = eqx.field(static=True, default=64)
+    steps: int = eqx.field(static=True, default=96)
+    max_flights: int = eqx.field(static=True, default=2)
+    err_tol: float = eqx.field(static=True, default=1e-9)
 
     def __check_init__(self):
         if self.start not in ("harmonic-balance", "guess"):
@@ -59,6 +75,8 @@ class Shooting(AbstractPeriodicMethod):
     def solve(self, car, omega, z0, c_guess, harmonics: int, *, lapack=True):
         H, H_hb = harmonics, self.hb_size(harmonics)
         p = scaled_point(car, omega, z0)
+        if p.unilateral:
+            return self._solve_contact(car, p, z0, c_guess, H, H_hb, lapack)
         if self.start == "harmonic-balance":
             c_hb, _, _, _, left = hb_solve(p, c_guess, H_hb, self.hb, lapack)
         else:
@@ -71,6 +89,30 @@ class Shooting(AbstractPeriodicMethod):
         )
         c = jnp.where(conv & (it == 1), c_hb, vec_from_quadrature(q, H, H_hb))
         res = orbit_result(p, z0, harm, Phi, u1s, w, conv, dn, it, left, lapack)
+        return res, c
+
+    def _solve_contact(self, car, p, z0, c_guess, H, H_hb, lapack):
+        """Unilateral contact: HB start, then shooting with the switches located."""
+        res_hb = None
+        c_hb = c_guess
+        if self.start == "harmonic-balance":
+            res_hb, c_hb = self.hb.solve(car, p.omega, z0, c_guess, H, lapack=lapack)
+            c_hb = jnp.where(jnp.all(jnp.isfinite(c_hb)), c_hb, c_guess)
+        s0, fly0, k, many = start_switches(p, c_hb, H_hb, self.max_flights)
+        w0 = state_from_vec(c_hb, H_hb)
+        out = contact_shoot(p, w0, s0, fly0, k, H, self, lapack)
+        w, s, Phi, q, u1s, dn, ok, it, err, viol = out
+        conv = ok & (dn < self.tol) & ~many & (err < self.err_tol) & (viol < 1e3 * self.tol)
+        harm = Harmonics(
+            mean=q[:, 0] * p.scale, cos=q[:, 1 : H + 1] * p.scale, sin=q[:, H + 1 :] * p.scale
+        )
+        flight = flight_summary(s, k, fly0)
+        left = jnp.array(False)
+        res = orbit_result(p, z0, harm, Phi, u1s, w, conv, dn, it, left, lapack, flight)
+        c = vec_from_quadrature(q, H, H_hb)
+        if res_hb is not None:  # a converged HB start is exact already: keep it
+            res = where_result(res_hb.converged, res_hb, res)
+            c = jnp.where(res_hb.converged, c_hb, c)
         return res, c
 
 

@@ -23,15 +23,16 @@ __all__ = ["resolve_method", "steady_state"]
 CLOSED_FORM_NAMES = ("closed-form", "asymptotic")
 
 
-def resolve_method(method) -> AbstractSteadyStateMethod:
-    """The method object ``method`` names: None (`HarmonicBalance()`), an
-    `AbstractSteadyStateMethod`, or ``"harmonic-balance"`` / ``"hb"``, ``"shooting"``,
-    ``"closed-form"`` / ``"asymptotic"`` (`ClosedForm()`, order 3)."""
+def resolve_method(method, car: QuarterCar | None = None) -> AbstractSteadyStateMethod:
+    """The method object ``method`` names: None (`HarmonicBalance()`; `Shooting()` for a
+    unilateral-contact ``car``), an `AbstractSteadyStateMethod`, or ``"harmonic-balance"``
+    / ``"hb"``, ``"shooting"``, ``"closed-form"`` / ``"asymptotic"`` (`ClosedForm()`,
+    order 3)."""
     if isinstance(method, str) and method in CLOSED_FORM_NAMES:
         return ClosedForm()
     if isinstance(method, AbstractSteadyStateMethod):
         return method
-    return periodic_method(method)
+    return periodic_method(method, car)
 
 
 def steady_state(
@@ -52,7 +53,8 @@ def steady_state(
             elementwise over any shape; the exact methods take one point (``jax.vmap`` or
             `exact_sweep` for batches).
         method: ``ClosedForm(order=3)``, ``HarmonicBalance(...)`` (default) or
-            ``Shooting(...)``, or a name (see `resolve_method`).
+            ``Shooting(...)`` (the default for a unilateral-contact car: it locates
+            lift-off and touchdown), or a name (see `resolve_method`).
         harmonics: harmonics H reported (None: 3 for the exact methods, the order N for
             the closed form).
         guess, guess_order: the Newton start of an exact method (default: the closed
@@ -64,6 +66,6 @@ def steady_state(
     ``expansion``). Never raises on values (except the closed form's check that the car
     has a static equilibrium): failures are flagged.
     """
-    return resolve_method(method).steady_state(
+    return resolve_method(method, car).steady_state(
         car, omega, z0, harmonics=harmonics, guess=guess, guess_order=guess_order
     )
