@@ -73,7 +73,7 @@ def scipy_period_map(p, om, z0, y0):
         return y[0]
 
     ev.terminal = True
-    while True:
+    for _ in range(64):  # a guard against chattering at a grazing start
         ev.direction = 1.0 if contact else -1.0
         sol = solve_ivp(_rhs(p, om, z0, contact), (t, T), y, method="DOP853",
                         rtol=1e-11, atol=1e-14, events=ev)
@@ -81,6 +81,7 @@ def scipy_period_map(p, om, z0, y0):
         if sol.status != 1:
             return y[:4], y[4:].reshape(4, 4)
         y[0], contact = 0.0, not contact
+    return y[:4] * np.nan, y[4:].reshape(4, 4) * np.nan
 
 
 def scipy_shooting(car, p, om, z0, max_newton=20):
@@ -91,6 +92,8 @@ def scipy_shooting(car, p, om, z0, max_newton=20):
                   om * float(h.sin[0, 0]), om * float(h.sin[1, 0])])
     for _ in range(max_newton):
         y1, Phi = scipy_period_map(p, om, z0, y)
+        if not np.all(np.isfinite(Phi)):
+            return None
         d = np.linalg.solve(Phi - np.eye(4), y - y1)
         lim = 0.5 * z0 / max(np.max(np.abs(d[:2])), 1e-300)  # damp wild steps
         y = y + d * min(1.0, lim)
