@@ -3,7 +3,7 @@
 References: the exact periodic steady state of paper eq (3) by collocation harmonic
 balance in NumPy (`hb_reference`, itself checked against scipy DOP853 shooting at rtol
 1e-12), the exact linear response for mu1 = 0 (a 2x2 complex solve in NumPy), the exact
-averaged identities of MODEL.md, and central differences for gradients.
+averaged identities of docs/model.md, and central differences for gradients.
 """
 
 import jax
@@ -191,7 +191,7 @@ def test_linear_exact_at_every_order(passenger):
 
 
 def test_averaged_identities(passenger):
-    """MODEL.md: mean(xi2 - xi1) = 0 exactly, and kappa mean(xi1) + mu1 mean(xi1^2) = 0
+    """docs/model.md: mean(xi2 - xi1) = 0 exactly, and kappa mean(xi1) + mu1 mean(xi1^2) = 0
     to the order of the expansion (residual ~ z0^(N+1)); the tire load's mean vanishes."""
     _, _, kap = passenger.static_equilibrium()
     mu1 = float(passenger.mu1)

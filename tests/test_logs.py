@@ -130,7 +130,7 @@ def test_masked_spline_matches_natural_spline_and_ignores_padding():
 
 
 def test_channels_match_simulate(passenger):
-    """Every log channel's definition (FORMATS.md) against `simulate`'s columns
+    """Every log channel's definition (docs/formats.md) against `simulate`'s columns
     (and the static equilibrium for the dx channels)."""
     road = Chirp(z0=0.008, f0=1.0, f1=12.0, length_s=1.5)
     log, truth = synthetic_log(passenger, road, T, channels=CHANNELS, noise=0.0)

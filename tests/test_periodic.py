@@ -30,7 +30,7 @@ def sweep(car, omegas, z0, **kw):
 
 
 # ---------------------------------------------------------------------------
-# independent reference: SciPy DOP853 on MODEL.md eq (3), paper coordinates
+# independent reference: SciPy DOP853 on docs/model.md eq (3), paper coordinates
 # ---------------------------------------------------------------------------
 
 
@@ -154,7 +154,7 @@ def test_methods_agree_floquet(ref_results):
 
 
 def test_exact_averaged_identities(ref_results, passenger):
-    """MODEL.md: mean(x2 - x1) = x2s - x1s and kappa mean(xi1) + mu1 mean(xi1^2) = 0."""
+    """docs/model.md: mean(x2 - x1) = x2s - x1s and kappa mean(xi1) + mu1 mean(xi1^2) = 0."""
     hb, sh, _, z0 = ref_results
     for r in (hb, sh):
         h = r.harmonics

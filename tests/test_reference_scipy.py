@@ -1,6 +1,6 @@
 """Nonlinear `simulate` (mu1 != 0) against an independent SciPy integration.
 
-The reference below is written from MODEL.md (paper eq 3) alone, in absolute
+The reference below is written from docs/model.md (paper eq 3) alone, in absolute
 coordinates xb1 = x1 + z, in which only z (not z', z'') enters:
 
     m1 xb1'' =  k2 (x2 - xb1) + c2 (x2' - xb1') - k1 (xb1 - z) - mu1 (xb1 - z)^2 - m1 g
@@ -32,7 +32,7 @@ CHANNELS = ("x1", "x2", "v1", "v2", "a1", "a2", "tire_force", "suspension_deflec
 
 
 class Reference:
-    """MODEL.md eq (3) in absolute coordinates, for one parameter dict."""
+    """docs/model.md eq (3) in absolute coordinates, for one parameter dict."""
 
     def __init__(self, p):
         self.m1, self.m2, self.k1, self.k2 = p["m1"], p["m2"], p["k1"], p["k2"]

@@ -1,4 +1,4 @@
-"""`qcar sweep` and `qcar demo`: the FORMATS.md CSV, values, bad inputs, the cache."""
+"""`qcar sweep` and `qcar demo`: the docs/formats.md CSV, values, bad inputs, the cache."""
 
 import json
 import os
@@ -62,7 +62,7 @@ def test_exact_csv_header_and_values(tmp_path, capsys, passenger):
     np.testing.assert_allclose(t["x1_mean"], r.harmonics.mean[:, 0], rtol=1e-12, atol=1e-18)
     assert set(np.unique(t["converged"])) == {1.0} and set(np.unique(t["stable"])) == {1.0}
     np.testing.assert_allclose(t["max_floquet"], r.max_floquet, rtol=1e-14)
-    # FORMATS.md: x(t) - xs = mean + sum_k ...; the exact averaged identity mean(x2 - x1) = 0
+    # docs/formats.md: x(t) - xs = mean + sum_k ...; the exact averaged identity mean(x2 - x1) = 0
     np.testing.assert_allclose(t["x2_mean"] - t["x1_mean"], 0.0, atol=1e-13)
 
 

@@ -1,4 +1,4 @@
-"""`qcar tune` in-process: the FORMATS.md JSON contract, agreement with the library,
+"""`qcar tune` in-process: the docs/formats.md JSON contract, agreement with the library,
 validation by simulation, and bad input (one `error:` line, exit status 2)."""
 
 import json
