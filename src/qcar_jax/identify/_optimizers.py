@@ -80,12 +80,7 @@ def run_least_squares(optimizer, u, prob: Problem, steps, xtol, ftol, callback, 
         if not isinstance(optimizer, optx.AbstractLeastSquaresSolver):
             raise QcarInputError(f"unsupported optimizer {optimizer!r}")
         u_new, ok, n = optx_solve(jnp.asarray(u), prob, optimizer, steps)
-        u_new, n = np.asarray(u_new), int(n)
-        if callback is not None:
-            r, _ = evaluate(u_new, prob)
-            callback(it0 + n, float(r @ r) / n_used(prob))
-        if on_iterate is not None:
-            on_iterate(u_new, it0 + n)
+        u_new, n = report_compiled_run(u_new, n, prob, callback, it0, on_iterate)
         return u_new, n, bool(ok)
     u, _, _, it, conv = lm_host(
         u,
@@ -282,10 +277,18 @@ def run_lbfgs(u, prob: Problem, steps, xtol, ftol, callback, it0, on_iterate, re
         jnp.asarray(float(ftol)),
         jnp.asarray(restart),
     )
+    u_new, n = report_compiled_run(u_new, n, prob, callback, it0, on_iterate)
+    return u_new, n, bool(conv)
+
+
+def report_compiled_run(u_new, n, prob, callback, it0: int, on_iterate):
+    """After a run compiled as one program (Optimistix, L-BFGS): (u, iterations) on the
+    host, the progress callback with the final loss per used residual, and the iterate hook
+    (checkpoints), as the host loop reports each of its iterations."""
     u_new, n = np.asarray(u_new), int(n)
     if callback is not None:
         r, _ = evaluate(u_new, prob)
         callback(it0 + n, float(r @ r) / n_used(prob))
     if on_iterate is not None:
         on_iterate(u_new, it0 + n)
-    return u_new, n, bool(conv)
+    return u_new, n

@@ -56,11 +56,11 @@ def expm(A, max_squarings: int = 16):
     return jax.lax.fori_loop(0, max_squarings, square, E)
 
 
-def magnus_monodromy(p: ScaledPoint, c, H: int, steps: int):
-    """Monodromy matrix along the HB orbit c (fourth-order Magnus, ``steps`` steps),
-    returned in the balanced variables (u1, u2, u1'/sigma, u2'/sigma), sigma =
-    sqrt(kappa/m1)/omega: a similarity transform, so its eigenvalues are the Floquet
-    multipliers, and the exponentials need few squarings."""
+def magnus_gauss_matrices(p: ScaledPoint, c, H: int, steps: int):
+    """(h, A1, A2): the step 2 pi / ``steps`` and the balanced first-order matrices
+    S^-1 A S (``(steps, 4, 4)`` each) at the two Gauss points of every step along the HB
+    orbit c (H harmonics), S = diag(1, 1, sigma, sigma), sigma = sqrt(kappa/m1)/omega.
+    The one sampling of the variational equation behind both Magnus monodromies."""
     h = 2.0 * np.pi / steps
     g = np.array([0.5 - np.sqrt(3.0) / 6.0, 0.5 + np.sqrt(3.0) / 6.0])
     taus = (np.arange(steps)[:, None] + g[None, :]) * h  # (steps, 2)
@@ -76,7 +76,15 @@ def magnus_monodromy(p: ScaledPoint, c, H: int, steps: int):
     def Ab(u):
         return first_order_matrix(p, u) * bal
 
-    A1, A2 = jax.vmap(Ab)(u1[:, 0]), jax.vmap(Ab)(u1[:, 1])
+    return h, jax.vmap(Ab)(u1[:, 0]), jax.vmap(Ab)(u1[:, 1])
+
+
+def magnus_monodromy(p: ScaledPoint, c, H: int, steps: int):
+    """Monodromy matrix along the HB orbit c (fourth-order Magnus, ``steps`` steps),
+    returned in the balanced variables (u1, u2, u1'/sigma, u2'/sigma), sigma =
+    sqrt(kappa/m1)/omega: a similarity transform, so its eigenvalues are the Floquet
+    multipliers, and the exponentials need few squarings."""
+    h, A1, A2 = magnus_gauss_matrices(p, c, H, steps)
     Om = 0.5 * h * (A1 + A2) + (np.sqrt(3.0) / 12.0) * h**2 * (A2 @ A1 - A1 @ A2)
     E = expm(Om)
     return jax.lax.associative_scan(lambda a, b: b @ a, E)[-1]

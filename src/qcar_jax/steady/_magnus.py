@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._floquet import first_order_matrix
+from ._floquet import magnus_gauss_matrices
 from ._scaled import ScaledPoint
 
 #: 1 / k! for the degree-12 Taylor polynomial of the exponential
@@ -71,23 +71,8 @@ def monodromy(p: ScaledPoint, c, H: int, steps: int):
     as `magnus_monodromy` (see there); ``steps`` a power of two."""
     if steps & (steps - 1):
         raise ValueError(f"floquet_steps must be a power of two, got {steps}")
-    h = 2.0 * np.pi / steps
-    g = np.array([0.5 - np.sqrt(3.0) / 6.0, 0.5 + np.sqrt(3.0) / 6.0])
-    taus = (np.arange(steps)[:, None] + g[None, :]) * h  # (steps, 2)
-    k = np.arange(1, H + 1)
-    Tg = np.concatenate(
-        [np.ones(taus.shape + (1,)), np.cos(taus[..., None] * k), np.sin(taus[..., None] * k)], -1
-    )
-    u1 = jnp.asarray(Tg) @ c[: 2 * H + 1]  # (steps, 2)
-    sig = jnp.sqrt(p.kap / p.m1) / p.omega
-    S = jnp.array([1.0, 1.0, 1.0, 1.0]).at[2:].set(sig)
-    bal = S[None, :] / S[:, None]  # S^-1 A S
-
-    def Ab(u):
-        return first_order_matrix(p, u) * bal
-
-    A1 = jnp.moveaxis(jax.vmap(Ab)(u1[:, 0]), 0, -1)  # (4, 4, steps)
-    A2 = jnp.moveaxis(jax.vmap(Ab)(u1[:, 1]), 0, -1)
+    h, A1, A2 = magnus_gauss_matrices(p, c, H, steps)
+    A1, A2 = jnp.moveaxis(A1, 0, -1), jnp.moveaxis(A2, 0, -1)  # (4, 4, steps)
     comm = matmul_unrolled(A2, A1) - matmul_unrolled(A1, A2)
     Om = 0.5 * h * (A1 + A2) + (np.sqrt(3.0) / 12.0) * h**2 * comm
     return product_unrolled(expm_unrolled(Om))
