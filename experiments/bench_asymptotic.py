@@ -8,6 +8,7 @@ Measures, for batches of 1e3 .. 1e7 frequencies (passenger preset, z0 = 1 cm):
   jitted sweep, each device running its own chunked loop): with only the harmonics the
   sweep table holds (``diagnostics=False, tire_force=False``), with every diagnostic
   (the default), and with the lift-off amplitude too (``liftoff=True``, as `qcar sweep`);
+- the harmonics-only staged path of before (same values, checked), in the same run;
 - the figure that counts (issue 12): the time of the harmonics-only order-3 sweep over
   that of `linear_response` on the same grid, measured in the same run (target <= 2.5);
 - baselines in the same run: the order-1 closed form (the linear response through the
@@ -49,6 +50,7 @@ from jax.sharding import Mesh, NamedSharding  # noqa: E402
 from jax.sharding import PartitionSpec as P  # noqa: E402
 
 from qcar_jax import QuarterCar, asymptotic_sweep, linear_response  # noqa: E402
+from qcar_jax.steady._asymptotic import SWEEP_CHUNK, _sweep_jit  # noqa: E402
 
 
 def timed(fn, *args, repeat):
@@ -104,6 +106,23 @@ def main() -> None:
         )
 
     bare = dict(diagnostics=False, tire_force=False)
+
+    def staged(om):  # the harmonics-only path before the fused loops (same values)
+        return _sweep_jit(
+            car,
+            om,
+            z0,
+            0.1,
+            0.5,
+            0.1,
+            order=3,
+            about="equilibrium",
+            chunk=SWEEP_CHUNK,
+            outputs=(False, False, False),
+            fuse=False,
+        )
+
+    single3s = jax.jit(staged)
     sharded3, sharded3h = sharded(), sharded(**bare)
     single3, single1 = sweep(3), sweep(1)
     single3h, single3l = sweep(3, **bare), sweep(3, liftoff=True)
@@ -134,6 +153,7 @@ def main() -> None:
             ("linear_response", linear, om),
             ("order 1 (1 device)", single1, om),
             ("o3 harmonics (1 dev)", single3h, om),
+            ("o3 harm. staged (before)", single3s, om),
             (f"o3 harmonics ({nd} dev)", sharded3h, om_sh),
             ("order 3 (1 device)", single3, om),
             (f"order 3 ({nd} devices)", sharded3, om_sh),
@@ -164,6 +184,24 @@ def main() -> None:
     hn = res[(big, f"o3 harmonics ({nd} dev)")]
     lin = res[(big, "linear_response")]
     ratio = lin[1] / h1[1]  # time ratio on the same grid, same device count
+    before = res[(big, "o3 harm. staged (before)")]
+    ratio_before = lin[1] / before[1]
+    om_big = jnp.linspace(1.0, 150.0, big)
+    new_h, old_h = single3h(om_big).harmonics, single3s(om_big).harmonics
+    diff = max(
+        float(jnp.max(jnp.abs(getattr(new_h, f) - getattr(old_h, f))))
+        / float(jnp.max(jnp.abs(getattr(old_h, f))))
+        for f in ("mean", "cos", "sin")
+    )
+    hlo = single3h.lower(om_big).compile().as_text()
+    loops = (hlo.count(" fusion("), hlo.count(" while("))
+    hlo_s = single3s.lower(om_big).compile().as_text()
+    loops_s = (hlo_s.count(" fusion("), hlo_s.count(" while("))
+    print(
+        f"harmonics only, fused loops vs staged (before), {big} points: time / linear_response "
+        f"{ratio:.2f} vs {ratio_before:.2f}; max difference {diff:.1e} of each field's size; "
+        f"HLO fusions / while loops {loops[0]} / {loops[1]} (before {loops_s[0]} / {loops_s[1]})"
+    )
     print(
         f"order 3, harmonics only, {big} points: {h1[1]:.3g} freq/s on 1 device, "
         f"{hn[1]:.3g} on {nd}; time / linear_response time = {ratio:.2f} (target <= 2.5); "
@@ -184,6 +222,10 @@ def main() -> None:
         "order3_harmonics_freq_per_s": max(h1[1], hn[1]),
         "order3_harmonics_freq_per_s_1device": h1[1],
         "order3_harmonics_time_over_linear_response": ratio,
+        "order3_harmonics_staged_before_time_over_linear_response": ratio_before,
+        "order3_harmonics_fused_vs_staged_max_rel_diff": diff,
+        "order3_harmonics_hlo_fusions": loops[0],
+        "order3_harmonics_staged_hlo_fusions": loops_s[0],
         "order3_liftoff_freq_per_s_1device": res[(big, "o3 +liftoff (1 dev)")][1],
         "order3_freq_per_s_1device": r31[1],
         "order3_freq_per_cpu_s": r31[2],

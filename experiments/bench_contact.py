@@ -14,7 +14,9 @@ this run, warm (each program compiled by a first call):
 Also: the harmonic-balance error against (a) per number of harmonics at omega = 70 rad/s
 (16 H collocation points, the truncation check off).
 
-Usage: python experiments/bench_contact.py [--subset 8]
+Usage: python experiments/bench_contact.py [--subset 6] [--cap 30]
+(the SciPy points are capped at --cap seconds each, so the run ends; a capped point's time
+is a lower bound, said so in the output)
 The last line printed is one JSON object of the figures.
 """
 
@@ -84,13 +86,17 @@ def scipy_period_map(p, om, z0, y0):
     return y[:4] * np.nan, y[4:].reshape(4, 4) * np.nan
 
 
-def scipy_shooting(car, p, om, z0, max_newton=20):
-    """Newton on the period map from the linear response; the state at t = 0 or None."""
+def scipy_shooting(car, p, om, z0, max_newton=20, cap_s=30.0):
+    """Newton on the period map from the linear response; the state at t = 0, or None
+    where it does not converge within max_newton steps or cap_s seconds (per point)."""
+    t_end = time.perf_counter() + cap_s
     x1s, x2s, _ = (float(a) for a in car.static_equilibrium())
     h = linear_guess(car, om, z0, harmonics=1)
     y = np.array([x1s + float(h.cos[0, 0]), x2s + float(h.cos[1, 0]),
                   om * float(h.sin[0, 0]), om * float(h.sin[1, 0])])
     for _ in range(max_newton):
+        if time.perf_counter() > t_end:
+            return None
         y1, Phi = scipy_period_map(p, om, z0, y)
         if not np.all(np.isfinite(Phi)):
             return None
@@ -110,16 +116,21 @@ def timed(fn, *a, **k):
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--subset", type=int, default=8)
+    ap.add_argument("--subset", type=int, default=6)
+    ap.add_argument("--cap", type=float, default=30.0, help="SciPy seconds per point at most")
     args = ap.parse_args()
     bi = QuarterCar.preset("passenger")
     uni = bi.with_contact("unilateral")
     p = {k: float(getattr(bi, k)) for k in ("m1", "m2", "k1", "k2", "c2", "mu1", "g")}
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs; JAX {jax.devices()[0]}")
     exact_sweep(uni, OMEGAS, Z0)  # compile
-    ru, t_uni = timed(exact_sweep, uni, OMEGAS, Z0)
     exact_sweep(bi, OMEGAS, Z0)
-    rb, t_bi = timed(exact_sweep, bi, OMEGAS, Z0)
+    t_uni = t_bi = float("inf")
+    for _ in range(3):  # best of 3, alternating (a loaded machine)
+        ru, t = timed(exact_sweep, uni, OMEGAS, Z0)
+        t_uni = min(t_uni, t)
+        rb, t = timed(exact_sweep, bi, OMEGAS, Z0)
+        t_bi = min(t_bi, t)
     air = np.flatnonzero(np.nan_to_num(ru.airborne_fraction) > 0)
     print(f"unilateral exact sweep, {N} points (warm): {t_uni:.2f} s; "
           f"{int(np.sum(ru.converged))} converged, {len(air)} airborne, "
@@ -130,9 +141,10 @@ def main() -> None:
     x1s, x2s, _ = (float(a) for a in uni.static_equilibrium())
     t_sp, errs, fails = 0.0, [], 0
     for i in sub:
-        y, dt = timed(scipy_shooting, uni, p, OMEGAS[i], Z0)
+        y, dt = timed(scipy_shooting, uni, p, OMEGAS[i], Z0, cap_s=args.cap)
         print(f"  SciPy shooting at {OMEGAS[i]:.2f} rad/s: {dt:.2f} s"
-              + (" (no convergence)" if y is None else ""), flush=True)
+              + (" (no convergence within 20 Newton steps or the cap: time counted)"
+                 if y is None else ""), flush=True)
         t_sp += dt
         if y is None:
             fails += 1
@@ -141,9 +153,12 @@ def main() -> None:
         errs.append(np.max(np.abs(y[:2] - ref[:2])) / Z0)
     t_sp_1000 = t_sp / len(sub) * N
     print(f"SciPy event-located shooting: {t_sp:.2f} s for {len(sub)} airborne points "
-          f"({fails} failed), extrapolated to {N}: {t_sp_1000:.1f} s -> "
+          f"({fails} without convergence, cap {args.cap:g} s), extrapolated to {N}: "
+          f"{t_sp_1000:.1f} s -> "
           f"{t_sp_1000 / t_uni:.0f}x qcar_jax (target >= 100x)")
-    print(f"  SciPy vs qcar_jax initial state on the subset: max {max(errs):.1e} z0")
+    err_max = max(errs) if errs else float("nan")
+    print(f"  SciPy vs qcar_jax initial state on the subset ({len(errs)} converged): "
+          f"max {err_max:.1e} z0")
     hb_err = {}
     ref = periodic_steady_state(uni, 70.0, Z0, harmonics=4)
     for H in (16, 32, 64, 128):
@@ -163,7 +178,8 @@ def main() -> None:
         "ratio_vs_bilateral": round(t_uni / t_bi, 2),
         "scipy_subset": int(len(sub)), "scipy_extrapolated_s": round(t_sp_1000, 1),
         "speedup_vs_scipy": round(t_sp_1000 / t_uni, 1),
-        "scipy_max_diff_z0": float(max(errs)), "hb_error_z0": hb_err,
+        "scipy_failed": fails, "scipy_cap_s": args.cap,
+        "scipy_max_diff_z0": err_max, "hb_error_z0": hb_err,
     }))
 
 

@@ -40,6 +40,7 @@ import numpy as np  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
 from qcar_jax import QuarterCar  # noqa: E402
+from qcar_jax.steady._harmonic_balance import HarmonicBalance  # noqa: E402
 from qcar_jax.steady._periodic import Shooting  # noqa: E402
 from qcar_jax.steady._sweep import exact_sweep  # noqa: E402
 
@@ -206,6 +207,18 @@ def main():
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     conv = int(np.sum(res.converged))
 
+    pre = HarmonicBalance(presolve=8)  # Newton at 16 harmonics from an 8-harmonic solve
+    res_pre, t_pre_cold = timed(lambda: exact_sweep(car, OMEGAS, Z0, method=pre))
+    t_pre = min(timed(lambda: exact_sweep(car, OMEGAS, Z0, method=pre))[1] for _ in range(2))
+    d_pre = (
+        max(
+            float(np.nanmax(np.abs(getattr(res_pre.harmonics, f) - getattr(res.harmonics, f))))
+            for f in ("mean", "cos", "sin")
+        )
+        / Z0
+    )
+    same_pre = bool(np.array_equal(res_pre.converged, res.converged))
+
     sh = Shooting()
     res_sh, t_sh = timed(lambda: exact_sweep(car, OMEGAS, Z0, method=sh))
     t_sh_warm = timed(lambda: exact_sweep(car, OMEGAS, Z0, method=sh))[1]
@@ -263,6 +276,11 @@ def main():
         ),
         ("qcar_jax exact_sweep HB, cold", t_cold, "compile included, no persistent cache"),
         ("qcar_jax exact_sweep HB, warm", t_warm, f"{conv}/{N} converged"),
+        (
+            "exact_sweep HB presolve=8, warm",
+            t_pre,
+            f"first call {t_pre_cold:.2f} s; max diff {d_pre:.1e} z0; flags same: {same_pre}",
+        ),
         ("qcar_jax exact_sweep shooting, warm", t_sh_warm, f"first call (compile) {t_sh:.2f} s"),
         ("qcar sweep --method exact, cold cache", t_cli_cold, "CLI process, empty cache"),
         ("qcar sweep --method exact, warm cache", t_cli_warm, "CLI process, cache filled"),
@@ -291,6 +309,9 @@ def main():
         "n_points": N,
         "exact_sweep_warm_s": round(t_warm, 4),
         "exact_sweep_cold_s": round(t_cold, 3),
+        "exact_sweep_presolve8_warm_s": round(t_pre, 4),
+        "exact_sweep_presolve8_cold_s": round(t_pre_cold, 3),
+        "exact_sweep_presolve8_max_diff_over_z0": float(f"{d_pre:.3g}"),
         "exact_sweep_shooting_warm_s": round(t_sh_warm, 3),
         "closed_form_warm_s": round(t_cf, 4),
         "scipy_from_rest_s_extrapolated": round(t_a, 2),

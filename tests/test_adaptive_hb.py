@@ -21,7 +21,7 @@ from qcar_jax.steady._harmonic_balance import (
 )
 from qcar_jax.steady._harmonics import pad_harmonics
 from qcar_jax.steady._magnus import monodromy
-from qcar_jax.steady._scaled import scaled_point, to_vec
+from qcar_jax.steady._scaled import linear_guess, scaled_point, to_vec
 
 H, N = 8, 32
 
@@ -95,3 +95,31 @@ def test_continuation_through_the_body_folds_converged_or_flagged(passenger):
     # 1e-8 z0: the corrector tolerance is 1e-9 and the 64-harmonic tail ~1e-11
     assert d[conv].max() < 1e-8, d[conv].max()
     assert np.all(np.isnan(b.max_floquet[~conv]))
+
+
+@pytest.mark.slow  # two small programs to compile (~20 s on 2 loaded cores)
+def test_presolve_start_gives_the_same_orbit(passenger):
+    """`HarmonicBalance(presolve=...)` (docs/sweeps.md, "Performance") only changes the
+    Newton start: the converged 8-harmonic orbit from a 4-harmonic presolve equals the one
+    from the linear start to 1e-12 z0 (both converge to the Newton tolerance 1e-12 on the
+    same balance), with the same flags, over both resonances, and the presolved start
+    leaves at most 2 Newton steps (from 3 to 6)."""
+    om = jnp.linspace(3.0, 140.0, 8)
+    plain = HarmonicBalance(harmonics=8, max_harmonics=8)
+    pre = HarmonicBalance(harmonics=8, max_harmonics=8, presolve=4)
+
+    def run(m, presolve):
+        @jax.jit
+        @jax.vmap
+        def f(w):
+            p = scaled_point(passenger, w, 0.01)
+            c0 = to_vec(linear_guess(passenger, w, 0.01, harmonics=8), p.scale)
+            return m.solve_level(passenger, w, 0.01, c0, 3, presolve=presolve)
+
+        return f(om)
+
+    (ra, ca, _), (rb, cb, _) = run(plain, False), run(pre, True)
+    assert np.all(np.asarray(ra.converged)) and np.all(np.asarray(rb.converged))
+    np.testing.assert_allclose(np.asarray(cb), np.asarray(ca), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(rb.stability.stable), np.asarray(ra.stability.stable))
+    assert np.max(np.asarray(rb.stats.iterations)) <= 2 < np.min(np.asarray(ra.stats.iterations))

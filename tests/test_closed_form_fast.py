@@ -3,8 +3,9 @@
 - The real-arithmetic order-1..3 terms (`series_terms3`) equal the complex recursion
   (`series_terms`, the path every other order uses) to rounding, for softening,
   hardening and linear tires over a grid through both resonances.
-- A sweep that asks only for the harmonics returns the same harmonics as the full one,
-  and None for what it did not compute; the chunked sweep equals the unchunked form.
+- A sweep that asks only for the harmonics (the fused fast path) returns the same
+  harmonics as the full one to rounding, and None for what it did not compute; the
+  chunked sweep equals the unchunked form.
 - The lift-off amplitude (`liftoff_z0`) against an independent exact solution: the
   harmonic-balance orbit's first contact loss (max x1 = 0) found by a secant iteration on
   z0 with the exact solver.
@@ -67,8 +68,11 @@ def test_requested_outputs_only(cars):
     om = np.linspace(1.0, 150.0, 40_000)  # > one chunk
     full = asymptotic_sweep(car, om, Z0, liftoff=True)
     bare = asymptotic_sweep(car, om, Z0, diagnostics=False, tire_force=False)
-    for f in ("mean", "cos", "sin"):
-        np.testing.assert_array_equal(getattr(bare.harmonics, f), getattr(full.harmonics, f))
+    for f in ("mean", "cos", "sin"):  # fused loops vs the staged path: rounding only
+        ref = np.asarray(getattr(full.harmonics, f))
+        np.testing.assert_allclose(
+            getattr(bare.harmonics, f), ref, rtol=0, atol=1e-14 * np.max(np.abs(ref))
+        )
     assert bare.converged is None and bare.x1_max is None and bare.result is None
     assert bare.expansion.tire_force is None and bare.expansion.truncation_ratio is None
     assert bare.liftoff_z0 is None
@@ -82,6 +86,34 @@ def test_requested_outputs_only(cars):
             atol=1e-14 * scale,
         )
     np.testing.assert_array_equal(one.converged, np.asarray(full.converged)[::997])
+
+
+@pytest.mark.parametrize("order", [2, 3])
+def test_fused_harmonics_equal_the_staged_series(cars, order):
+    """The harmonics-only fast path (`harmonics3_fused`: three fused loops, docs/asymptotic.md
+    section 4) equals the staged complex/real series of the full closed form to rounding:
+    1e-14 of each field's largest entry (measured 2e-16 to 5e-16), for softening, hardening
+    and linear tires through both resonances, 1-D sweeps and a 2-D (omega, z0) batch."""
+    om = jnp.asarray(OMEGAS)
+    for name, car in cars.items():
+        full = asymptotic_sweep(car, om, Z0, order=order)
+        bare = asymptotic_sweep(car, om, Z0, order=order, diagnostics=False, tire_force=False)
+        grid = asymptotic_steady_state(
+            car,
+            om[::50, None],
+            jnp.array([0.005, 0.02]),
+            order=order,
+            diagnostics=False,
+            tire_force=False,
+        )
+        ref2 = asymptotic_steady_state(car, om[::50, None], jnp.array([0.005, 0.02]), order=order)
+        for got, ref in ((bare, full), (grid, ref2)):
+            for f in ("mean", "cos", "sin"):
+                a, b = np.asarray(getattr(got.harmonics, f)), np.asarray(getattr(ref.harmonics, f))
+                assert a.shape == b.shape, (name, f)
+                scale = max(np.max(np.abs(b)), 1e-300)
+                np.testing.assert_allclose(a, b, rtol=0, atol=1e-14 * scale, err_msg=(name, f))
+        assert bare.converged is None and bare.expansion.truncation_ratio is None
 
 
 def test_liftoff_amplitude_is_the_series_tension_threshold(cars):

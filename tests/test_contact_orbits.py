@@ -81,7 +81,8 @@ def params(passenger):
 def orbit(uni):
     """The default exact method for a unilateral car (shooting with the switches located,
     started from harmonic balance) at the test point."""
-    om = np.array([OMEGA, 50.0, 100.0, 130.0])  # 4 points: the program of the test below
+    # 4 points: the program of the test below; 20 rad/s stays on the road at z0 = 3 cm
+    om = np.array([OMEGA, 20.0, 100.0, 130.0])
     r = qj.exact_sweep(uni, om, Z0, harmonics=H, chunk_size=4)
     assert bool(r.converged[0]) and int(r.flights[0]) == 1
     return r
@@ -105,7 +106,9 @@ def test_shooting_equals_long_simulation_from_rest(orbit, params, uni):
         np.max(np.abs(h.cos[0] - q[:, 1 : H + 1])),
         np.max(np.abs(h.sin[0] - q[:, H + 1 :])),
     )
-    # measured 2e-13 z0; the brief's bound 1e-9 z0 (the settling test stops at 1e-12 z0)
+    # measured 2e-13 z0 with 96 steps a period; the default 32 steps and the extrapolated
+    # last Newton step stay within 2.4e-10 z0 of a 128-step solve over the benchmark sweep
+    # (docs/sweeps.md); the bound 1e-9 z0 (the settling test stops at 1e-12 z0)
     assert err < 1e-9 * Z0, err / Z0
     # the flight is real (the wheel is airborne over 42 % of the period) and located:
     # lift-off and touchdown times from SciPy's event finder give the same fraction
@@ -179,3 +182,23 @@ def test_below_lift_off_both_contact_models_agree_to_rounding(passenger, uni):
         )
     np.testing.assert_allclose(bi.max_floquet, un.max_floquet, rtol=1e-13)
     assert np.all(un.airborne_fraction == 0) and np.all(un.flights == 0)
+
+
+def test_sweep_shoots_only_the_flying_points(orbit, passenger):
+    """A sweep mixing points on the road and in flight (docs/sweeps.md, "Unilateral
+    contact"): the point that stays on the road keeps the harmonic-balance result of the
+    bilateral model, the flying ones are shot with the switches located."""
+    om = np.asarray(orbit.omega)
+    bi = qj.exact_sweep(passenger, om, Z0, harmonics=H, chunk_size=4)
+    assert bool(bi.x1_max[1] < 0) and int(orbit.flights[1]) == 0
+    # the same harmonic-balance arithmetic in two compiled programs (rounding only, see
+    # the test above)
+    for f in ("mean", "cos", "sin"):
+        np.testing.assert_allclose(
+            getattr(orbit.harmonics, f)[1], getattr(bi.harmonics, f)[1], rtol=0, atol=1e-15
+        )
+    assert int(orbit.iterations[1]) == int(bi.iterations[1])  # HB Newton steps, not shooting
+    fly = np.array([0, 2, 3])
+    assert np.all(orbit.converged[fly]) and np.all(orbit.flights[fly] == 1)
+    assert np.all(orbit.airborne_fraction[fly] > 0.1) and np.all(bi.tire_tension[fly])
+    assert np.all(orbit.iterations[fly] == 2)  # two integrations, the last step extrapolated

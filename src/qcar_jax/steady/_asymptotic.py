@@ -401,6 +401,56 @@ def series_terms3(car, omega, z0, kt, *, barrier=None):
     return terms_to_series(unit_terms3(car, omega, kt, barrier=barrier), z0)
 
 
+def _select_stack(cols, shape):
+    """``cols`` (arrays of the batch shape, row-major over the trailing axes of ``shape``)
+    stacked into ``shape`` = batch + trailing axes by a chain of selects on iotas, each
+    column broadcast over the trailing axes. XLA:CPU emits one loop nest whose inner
+    loops run over the trailing axes; every column is invariant there, so the shared
+    terms are computed once per point (hoisted) and the whole stack is ONE fusion,
+    where a ``jnp.stack`` of the columns would be one concatenation branch (and one
+    recomputation of the shared terms) per column."""
+    nb = len(shape) - 2
+    ia = jax.lax.broadcasted_iota(jnp.int32, shape, nb)
+    ib = jax.lax.broadcasted_iota(jnp.int32, shape, nb + 1)
+    width = shape[-1]
+    dims = tuple(range(nb))
+
+    def bc(v):
+        return jax.lax.broadcast_in_dim(jnp.broadcast_to(v, shape[:nb]), shape, dims)
+
+    out = bc(cols[-1])
+    for idx in range(len(cols) - 2, -1, -1):
+        a, b = divmod(idx, width)
+        out = jax.lax.select((ia == a) & (ib == b), bc(cols[idx]), out)
+    return out
+
+
+def harmonics3_fused(car, omega, z0, kt, order: int = 3) -> Harmonics:
+    """`Harmonics` of orders 1..``order`` (2 or 3) about the equilibrium, the harmonics
+    alone, as three fused loops (mean, cos, sin; `_select_stack`) over the real-arithmetic
+    terms of `unit_terms3`: the same values as the staged path to rounding. The fast path
+    of ``diagnostics=False, tire_force=False`` (about the equilibrium, orders 2 and 3)."""
+    x1, x2, X0, X21, X22, Y1, Y2, X31, X32 = unit_terms3(car, omega, kt)
+    z2 = z0 * z0
+    z3 = z2 * z0
+    t1, t2, t3 = 2.0 * z0, 2.0 * z2, 2.0 * z3
+    cos, sin = [], []
+    for x, X2, Y, X3 in ((x1, X21, Y1, X31), (x2, X22, Y2, X32)):
+        if order >= 3:
+            cos += [t1 * x[0] + t3 * Y[0], t2 * X2[0], t3 * X3[0]]
+            sin += [-(t1 * x[1] + t3 * Y[1]), -t2 * X2[1], -t3 * X3[1]]
+        else:
+            cos += [t1 * x[0], t2 * X2[0]]
+            sin += [-t1 * x[1], -t2 * X2[1]]
+    shape = omega.shape + (2, order)
+    mean = z2 * X0  # the mean shift moves both masses equally (Z(0)^-1 e1 = (1, 1)/kappa)
+    return Harmonics(
+        mean=jax.lax.broadcast_in_dim(mean, omega.shape + (2,), tuple(range(omega.ndim))),
+        cos=_select_stack(cos, shape),
+        sin=_select_stack(sin, shape),
+    )
+
+
 def _to_real(D: dict, N: int, shape):
     """(mean, cos (..., N), sin (..., N)) of a one-sided coefficient dict."""
     zero = jnp.zeros(shape)
@@ -588,6 +638,27 @@ def _verdict(car, static, tols, x1h, x2h, ratio, res_ratio, extremes):
 ALL_OUTPUTS = (True, True, False)
 
 
+def is_fused(order: int, about: str, outputs) -> bool:
+    """The harmonics alone of orders 2, 3 about the equilibrium: `harmonics3_fused`."""
+    return about == "equilibrium" and order in (2, 3) and not any(outputs)
+
+
+def _harmonics_only(car, omega, z0, N, about, kt):
+    """The `SteadyState` of `harmonics3_fused` (no flags, no diagnostics: None)."""
+    harm = harmonics3_fused(car, omega, z0, kt, N)
+    flags = dict.fromkeys(("converged", "tire_tension", "escaped", "x1_min", "x1_max", "result"))
+    expansion = Expansion(
+        order=N,
+        about=about,
+        tire_force=None,
+        truncation_ratio=None,
+        escape_margin=None,
+        resonance_ratio=None,
+        liftoff_z0=None,
+    )
+    return SteadyState(omega=omega, z0=z0, harmonics=harm, expansion=expansion, **flags)
+
+
 def _series(car, omega, z0, N, about, static, barrier, unit):
     """``(source, get, unit_x1)``: ``get(source)`` = (X1, X2, S), the series terms (called
     inside each stage, so that the real-arithmetic `unit_terms3` of orders 2, 3 about the
@@ -617,15 +688,20 @@ def _steady_state(
     static,
     barrier=None,
     outputs=ALL_OUTPUTS,
+    fuse=True,
 ):
     """The closed form at given ``static`` = (x1s, x2s, kappa) (checked by the caller);
-    ``outputs`` = (diagnostics, tire_force, liftoff): what to compute (static)."""
+    ``outputs`` = (diagnostics, tire_force, liftoff): what to compute (static); ``fuse``
+    False keeps the staged path where `harmonics3_fused` applies (the benchmark's
+    reference of before)."""
     warn_if_float32(car.k1, omega)
     diagnostics, want_tire, want_liftoff = outputs
     want_liftoff = want_liftoff and about == "equilibrium"
     B = barrier or _no_barrier
     omega, z0 = jnp.broadcast_arrays(jnp.asarray(omega, dtype=float), jnp.asarray(z0, dtype=float))
     N = order
+    if fuse and is_fused(order, about, outputs):
+        return _harmonics_only(car, omega, z0, N, about, static[2])
     src, get, X1u = _series(car, omega, z0, N, about, static, barrier, want_liftoff)
     kt = tire_stiffness(car, about, static[2])
 
@@ -689,9 +765,20 @@ def _steady_state_jit(
 SWEEP_CHUNK = 16384
 
 
-@functools.partial(jax.jit, static_argnames=("order", "about", "chunk", "outputs"))
+@functools.partial(jax.jit, static_argnames=("order", "about", "chunk", "outputs", "fuse"))
 def _sweep_jit(
-    car, omegas, z0, tol, escape_tol, resonance_tol, *, order, about, chunk, outputs=ALL_OUTPUTS
+    car,
+    omegas,
+    z0,
+    tol,
+    escape_tol,
+    resonance_tol,
+    *,
+    order,
+    about,
+    chunk,
+    outputs=ALL_OUTPUTS,
+    fuse=True,
 ):
     n = omegas.shape[0]
     z0 = jnp.broadcast_to(jnp.asarray(z0, dtype=float), omegas.shape)
@@ -700,11 +787,10 @@ def _sweep_jit(
     static = require_equilibrium(car)  # the one check of the call, outside the chunk loop
 
     def run(om, zz):
-        return _steady_state(
-            car, om, zz, order, about, tol, escape_tol, resonance_tol, static, barrier, outputs
-        )
+        tols = (tol, escape_tol, resonance_tol)
+        return _steady_state(car, om, zz, order, about, *tols, static, barrier, outputs, fuse)
 
-    if n <= chunk:
+    if n <= chunk or (fuse and is_fused(order, about, outputs)):  # fused: no intermediates to chunk
         return run(omegas, z0)
     # a chunk size dividing n avoids padding (and copying every output to drop the pad)
     divisors = [d for d in range(chunk // 2, 2 * chunk + 1) if n % d == 0]
@@ -787,9 +873,10 @@ def asymptotic_sweep(
     vectorised program (orders 2 and 3 about the equilibrium in real arithmetic), with
     fusion barriers between its stages; equal to vmapping the scalar function to rounding.
     ``diagnostics``, ``tire_force``, ``liftoff`` as in `asymptotic_steady_state`: the
-    harmonics alone (``diagnostics=False, tire_force=False``) cost about twice
-    `qcar_jax.linear_response` on the same grid. Differentiable like
-    `asymptotic_steady_state`.
+    harmonics alone (``diagnostics=False, tire_force=False``, orders 2 and 3 about the
+    equilibrium) run as one fused program (`harmonics3_fused`, no chunks), measured at
+    3.4-3.6x the time of `qcar_jax.linear_response` on the same grid (docs/asymptotic.md).
+    Differentiable like `asymptotic_steady_state`.
     """
     omegas = jnp.asarray(omegas, dtype=float)
     if omegas.ndim != 1:

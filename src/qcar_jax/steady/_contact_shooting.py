@@ -49,7 +49,7 @@ _A = [np.asarray(a) for a in _TAB.a_lower[:12]]
 _B = np.asarray(_TAB.b_sol[:13])
 _E = np.asarray(_TAB.b_error[:13])
 #: samples of the start orbit's series used to find its switching times
-START_GRID = 2048
+START_GRID = 512
 
 
 def _field(p: ScaledPoint, t, Y, fly):
@@ -72,12 +72,14 @@ def _field(p: ScaledPoint, t, Y, fly):
 
 
 def _rk_step(p, t, h, Y, fly, H: int):
-    """One Dopri8 step: (Y_next, error estimate of w, Fourier quadrature increment)."""
+    """One Dopri8 step: (Y_next, error estimate of w, Fourier quadrature increment of the
+    orbit and of its derivative in w0 (2, 5, 2H+1), u1 at the 13 stages)."""
     ks = []
     us = []
     for i in range(13):
-        Yi = Y if i == 0 else Y + h * sum(float(a) * k for a, k in zip(_A[i - 1], ks, strict=False))
-        us.append(Yi[:2, 0])
+        terms = [] if i == 0 else [(a, k) for a, k in zip(_A[i - 1], ks, strict=False) if a]
+        Yi = Y if not terms else Y + h * sum(float(a) * k for a, k in terms)
+        us.append(Yi[:2])
         ks.append(_field(p, t + _C[i] * h, Yi, fly))
     Yn = Y + h * sum(float(b) * k for b, k in zip(_B, ks, strict=True) if b != 0.0)
     err = h * sum(float(e) * k[:, 0] for e, k in zip(_E, ks, strict=True) if e != 0.0)
@@ -87,16 +89,18 @@ def _rk_step(p, t, h, Y, fly, H: int):
         [jnp.full((13, 1), 0.5), jnp.cos(ts[:, None] * kk), jnp.sin(ts[:, None] * kk)], 1
     )
     wq = (h / jnp.pi) * jnp.asarray(_B)[:, None] * basis  # (13, 2H+1)
-    dq = jnp.stack(us, 1) @ wq  # (2, 2H+1)
-    return Yn, err, dq
+    dq = jnp.einsum("sij,sk->ijk", jnp.stack(us), wq)  # (2, 5, 2H+1)
+    return Yn, err, dq, jnp.stack([u[0, 0] for u in us])
 
 
 def contact_period(p: ScaledPoint, w0, s, fly0, H: int, steps: int):
     """Integrate one period from w0 with the switches at s (2F,) (unused ones at 2 pi).
 
     ``fly0``: airborne at tau = 0. Returns (Y at the end of each of the 2F+1 segments
-    (2F+1, 4, 5), Fourier coefficients (2, 2H+1), u1 at the step nodes (steps,), summed
-    error estimate, largest step-node violation of the segment's side of u1 = gap).
+    (2F+1, 4, 5), Fourier coefficients of the orbit and their derivatives in w0
+    (2, 5, 2H+1), u1 at every stage of every step (13 steps,: dense samples for the
+    extremes), summed error estimate, largest violation of the segment's side of u1 = gap
+    at the step nodes inside the segments).
     """
     S = s.shape[0] + 1
     b = jnp.concatenate([jnp.zeros(1), s, jnp.full((1,), 2.0 * math.pi)])
@@ -113,21 +117,21 @@ def contact_period(p: ScaledPoint, w0, s, fly0, H: int, steps: int):
         jj = jnp.minimum(j, S - 1)
         nj = jnp.maximum(n[jj], 1)
         h = jnp.where(active, L[jj] / nj, 0.0)
+        first = i == ends[jj] - n[jj]  # the node on the switch itself (its residual)
         t = b[jj] + (i - (ends[jj] - n[jj])) * h
         fly = jnp.logical_xor(fly0, jj % 2 == 1)
         side = jnp.where(fly, p.gap - Y[0, 0], Y[0, 0] - p.gap)  # > 0: wrong side
-        viol = jnp.where(active, jnp.maximum(viol, side), viol)
-        u1 = Y[0, 0]
-        Yn, e, dq = _rk_step(p, t, h, Y, fly, H)
+        viol = jnp.where(active & ~first, jnp.maximum(viol, side), viol)
+        Yn, e, dq, u1 = _rk_step(p, t, h, Y, fly, H)
         end = active & (i + 1 == ends[jj])
-        rec = rec.at[jj].set(jnp.where(end, Yn, rec[jj]))
-        return (Yn, rec, q + dq, err + jnp.max(jnp.abs(e)), viol), u1
+        rec = jnp.where((jnp.arange(S) == jj)[:, None, None] & end, Yn, rec)
+        return (Yn, rec, q + dq, err + jnp.max(jnp.abs(e)), viol), jnp.where(active, u1, u1[0])
 
     v = functools.partial(varying, like=p.omega)
     init = (
         Y0,
         jnp.broadcast_to(Y0, (S, 4, 5)),
-        v(jnp.zeros((2, 2 * H + 1))),
+        v(jnp.zeros((2, 5, 2 * H + 1))),
         v(jnp.array(0.0)),
         v(jnp.array(-jnp.inf)),
     )
@@ -135,7 +139,7 @@ def contact_period(p: ScaledPoint, w0, s, fly0, H: int, steps: int):
     filled = [jnp.where(n[0] > 0, rec[0], Y0)]
     for j in range(1, S):  # a zero-length segment ends where the previous one did
         filled.append(jnp.where(n[j] > 0, rec[j], filled[-1]))
-    return jnp.stack(filled), q, u1s, err, viol
+    return jnp.stack(filled), q, u1s.reshape(-1), err, viol
 
 
 def start_switches(p: ScaledPoint, c, Hc: int, max_flights: int):
@@ -158,7 +162,7 @@ def start_switches(p: ScaledPoint, c, Hc: int, max_flights: int):
     du = u1[i0 + 1] - u1[i0]
     frac = jnp.clip((p.gap - u1[i0]) / jnp.where(du == 0, 1.0, du), 0.0, 1.0)
     s = jnp.where(idx < M, (i0 + frac) * (2.0 * np.pi / M), 2.0 * np.pi)
-    return s, up[0], jnp.minimum(nc, F2) // 2, nc > F2
+    return s, up[0], jnp.minimum(nc, F2) // 2, nc > F2, jnp.max(u1) - p.gap
 
 
 def _newton_step(p, w, s, k, rec, lapack):
@@ -176,9 +180,26 @@ def _newton_step(p, w, s, k, rec, lapack):
     return dw, ds, dn, Phi
 
 
+#: the last Newton step is applied by extrapolation (no confirming integration) once it is
+#: below this (z0, rad) and its predicted error below ``tol`` (see `contact_shoot`)
+EXTRAPOLATE_BELOW = 1e-5
+
+
 def contact_shoot(p: ScaledPoint, w0, s0, fly0, k, H: int, sh, lapack: bool = True):
-    """Newton on (w0, switching times); returns the last evaluated iterate's
-    (w, s, Phi, q, u1s, dn, ok, it, err, viol)."""
+    """Newton on (w0, switching times), at most ``sh.max_newton`` integrations of
+    ``sh.steps`` steps. Returns (w, s, Phi, q, u1s, dn, ok, it, err, viol, w_next,
+    s_next): the orbit, its monodromy and samples, the convergence measure ``dn``, and the
+    next iterate (w_next, s_next) (where a caller continues an iteration that ran out of
+    integrations).
+
+    Convergence: a Newton step below ``sh.tol`` at an evaluated iterate (which is then the
+    orbit), or, saving that confirming integration, a step dn_k below `EXTRAPOLATE_BELOW`
+    whose predicted error C dn_k^2 (C = max(1, dn_k / dn_{k-1}^2), quadratic convergence)
+    is below ``tol``: the step is applied (w + dw, s + ds) and the Fourier coefficients
+    extrapolated to first order with their derivatives in w0 (they depend on the switching
+    times only at second order: the field is continuous); ``dn`` is then that predicted
+    error; the monodromy and the samples are those of the last evaluated iterate (one
+    step, <= 1e-5, away)."""
     steps, max_newton = sh.steps, sh.max_newton
 
     def evaluate(w, s):
@@ -193,12 +214,20 @@ def contact_shoot(p: ScaledPoint, w0, s0, fly0, k, H: int, sh, lapack: bool = Tr
         return (~st[3]) & (st[2] < max_newton)
 
     def body(st):
-        w, s, it, _, _, _, _, _, _, _, _, _, _ = st
+        w, s, it, _, dn_prev, _, _, _, _, _, _, _, _ = st
         dw, ds, dn, ok, Phi, q, u1s, err, viol = evaluate(w, s)
-        done = (dn < sh.tol) | ~ok
-        w_next = jnp.where(done, w, w + dw)
-        s_next = jnp.where(done, s, jnp.clip(s + ds, 0.0, 2.0 * math.pi))
-        return w_next, s_next, it + 1, done, dn, ok, w, s, Phi, q, u1s, err, viol
+        C = jnp.maximum(1.0, dn / jnp.where(jnp.isfinite(dn_prev), dn_prev, jnp.inf) ** 2)
+        lin = ok & (dn < EXTRAPOLATE_BELOW) & (C * dn**2 < sh.tol)
+        exact = dn < sh.tol
+        done = exact | lin | ~ok
+        w_next = jnp.where(done & ~lin, w, w + dw)
+        s_next = jnp.where(done & ~lin, s, jnp.clip(s + ds, 0.0, 2.0 * math.pi))
+        q_lin = q[:, 0] + jnp.where(lin & ~exact, 1.0, 0.0) * (q[:, 1:].transpose(0, 2, 1) @ dw)
+        w_out = jnp.where(lin & ~exact, w_next, w)
+        s_out = jnp.where(lin & ~exact, s_next, s)
+        dn_out = jnp.where(lin & ~exact, C * dn**2, dn)
+        out = (w_out, s_out, Phi, q_lin, u1s, err, viol)
+        return (w_next, s_next, it + 1, done, dn_out, ok, *out)
 
     v = functools.partial(varying, like=p.omega)
     init = (
@@ -212,13 +241,13 @@ def contact_shoot(p: ScaledPoint, w0, s0, fly0, k, H: int, sh, lapack: bool = Tr
         s0,
         v(jnp.full((4, 4), jnp.nan)),
         v(jnp.full((2, 2 * H + 1), jnp.nan)),
-        v(jnp.full((steps,), jnp.nan)),
+        v(jnp.full((13 * steps,), jnp.nan)),
         v(jnp.array(jnp.inf)),
         v(jnp.array(jnp.inf)),
     )
     out = jax.lax.while_loop(cond, body, init)
-    _, _, it, _, dn, ok, w, s, Phi, q, u1s, err, viol = out
-    return w, s, Phi, q, u1s, dn, ok, it, err, viol
+    w_next, s_next, it, _, dn, ok, w, s, Phi, q, u1s, err, viol = out
+    return w, s, Phi, q, u1s, dn, ok, it, err, viol, w_next, s_next
 
 
 def flight_summary(s, k, fly0):

@@ -29,7 +29,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import QcarInputError
-from ..model._car import QuarterCar
+from ..model._car import PARAM_NAMES, QuarterCar
+from ..model._equations import is_unilateral
+from ._contact_sweep import contact_starts, shoot_rows, single_mesh
 from ._harmonic_balance import (
     HarmonicBalance,
     hb_solve,
@@ -41,6 +43,7 @@ from ._harmonics import Harmonics, pad_harmonics
 from ._magnus import monodromy
 from ._orbit import start_vector
 from ._scaled import from_vec, scaled_point
+from ._shooting import FLY_MARGIN, Shooting, keep_harmonic_balance
 
 __all__ = ["Branch", "continuation", "sweep_up_down"]
 
@@ -108,6 +111,13 @@ class Branch(eqx.Module):
     (NaN / False where not converged); ``folds``: indices of the points where
     d omega/ds changes sign (fold / jump points), with ``fold_omega`` [rad/s] and
     ``fold_amplitude`` (the first-harmonic x1 amplitude there [m]).
+
+    Unilateral contact: ``shot`` marks the points whose HB orbit comes within
+    `FLY_MARGIN` of lift-off, polished by shooting with the switches located (their
+    ``harmonics``, ``converged``, ``max_floquet`` and ``stable`` are the shooting's: the
+    1e-8 z0 contract, multipliers from the monodromy through the switches; a point whose
+    shooting fails is flagged ``converged=False``); ``airborne_fraction`` per point (None
+    for the bilateral model). The folds stay those of the continued HB equations.
     """
 
     omega: np.ndarray
@@ -120,6 +130,8 @@ class Branch(eqx.Module):
     folds: np.ndarray
     fold_omega: np.ndarray
     fold_amplitude: np.ndarray
+    airborne_fraction: np.ndarray | None = None
+    shot: np.ndarray | None = None
 
 
 #: corrector convergence: Newton step in (c, 1e-3 omega) below this
@@ -329,6 +341,7 @@ def continuation(
     ds: float = 0.5,
     ds_max: float = 2.0,
     max_points: int = 2000,
+    shooting: Shooting | None = None,
 ) -> Branch:
     """Pseudo-arclength continuation of the exact (HB) periodic orbit in omega.
 
@@ -340,7 +353,8 @@ def continuation(
     harmonics follows the orbit (``method.harmonics`` up to ``method.max_harmonics``,
     doubled where the tail exceeds ``method.tail_tol``); points that no truncation up to
     the largest resolves are kept and flagged (``Branch.converged`` False).
-    ``harmonics``: harmonics reported.
+    ``harmonics``: harmonics reported. Unilateral contact: the points that come near
+    lift-off are polished by ``shooting`` (default ``Shooting(hb=method)``), see `Branch`.
     """
     method = method or HarmonicBalance()
     H = int(harmonics)
@@ -361,4 +375,48 @@ def continuation(
         omega_stop=omega_stop,
         direction=direction,
     )
-    return _branch(car, z0, pts, H, method)
+    br = _branch(car, z0, pts, H, method)
+    if is_unilateral(car):
+        br = _polish(car, z0, br, pts, shooting or Shooting(hb=method), H, levels[0])
+    return br
+
+
+def _polish(car, z0: float, br: Branch, pts, sh: Shooting, H: int, Hs: int) -> Branch:
+    """Shoot the branch points whose HB orbit comes near lift-off (see `Branch`)."""
+    cs = np.stack([np.asarray(resize_vec(jnp.asarray(p[0][:-1]), p[1], Hs)) for p in pts])
+    par = [float(getattr(car, k)) for k in PARAM_NAMES]
+    rows = np.array([[*par, w, z0] for w in br.omega])
+    mesh = single_mesh()
+    kw = dict(H=H, mesh=mesh, contact=car.contact)
+    w, s, fly0, k, many, umax = contact_starts(sh, rows, cs, **kw)
+    idx = np.flatnonzero(~(umax < -FLY_MARGIN))
+    shot = np.zeros(len(pts), dtype=bool)
+    air = np.zeros(len(pts))
+    if idx.size == 0:
+        return eqx.tree_at(
+            lambda b: (b.airborne_fraction, b.shot), br, (air, shot), is_leaf=lambda x: x is None
+        )
+    r = shoot_rows(
+        sh, rows[idx], w[idx], s[idx], fly0[idx], k[idx], many[idx], H_hb=Hs, lapack=True, **kw
+    )
+    keep = keep_harmonic_balance(br.converged[idx], umax[idx], k[idx], np.asarray(r.converged))
+    use = idx[~keep]
+    shot[use] = True
+    sel = ~keep
+    air[use] = np.nan_to_num(np.asarray(r.airborne_fraction)[sel])
+    harm = jax.tree.map(lambda a, b: _put(a, use, b[sel]), br.harmonics, r.harmonics)
+    conv = _put(br.converged, use, np.asarray(r.converged)[sel])
+    maxf = _put(br.max_floquet, use, np.asarray(r.max_floquet)[sel])
+    stable = conv & (np.nan_to_num(maxf, nan=np.inf) < 1.0)
+    return eqx.tree_at(
+        lambda b: (b.harmonics, b.converged, b.max_floquet, b.stable, b.airborne_fraction, b.shot),
+        br,
+        (harm, conv, maxf, stable, air, shot),
+        is_leaf=lambda x: x is None,
+    )
+
+
+def _put(a, idx, b):
+    a = np.array(a, copy=True)
+    a[idx] = b
+    return a

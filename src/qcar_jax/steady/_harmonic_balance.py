@@ -59,7 +59,10 @@ class HarmonicBalance(AbstractPeriodicMethod):
     tolerance (units of z0); ``max_iter`` iterations; ``tail_tol``: the two highest
     retained harmonics must be below ``tail_tol`` times the largest coefficient,
     otherwise the truncation is doubled, and at ``max_harmonics`` the point is flagged
-    ``converged=False``.
+    ``converged=False``. ``presolve`` (default 0: off): in `exact_sweep`, the first
+    truncation's Newton starts from a ``presolve``-harmonic balance solved first
+    (`presolved`; e.g. 8: then 1 step at 16 harmonics instead of 3 to 6; see
+    docs/sweeps.md, "Performance", for what it buys and costs in compilation).
 
     Floquet multipliers: the variational equation along the HB orbit is
     integrated by the fourth-order Magnus method (two Gauss points per step,
@@ -74,6 +77,7 @@ class HarmonicBalance(AbstractPeriodicMethod):
     tail_tol: float = eqx.field(static=True, default=1e-11)
     floquet_steps: int = eqx.field(static=True, default=64)
     max_harmonics: int = eqx.field(static=True, default=64)
+    presolve: int = eqx.field(static=True, default=0)
 
     def n_samples(self, H: int) -> int:
         """Collocation points per period for H_hb = H harmonics (> 3 H)."""
@@ -97,15 +101,32 @@ class HarmonicBalance(AbstractPeriodicMethod):
         samples = self.samples * Hl // max(self.harmonics, 1) if self.samples else 0
         return dataclasses.replace(self, harmonics=Hl, max_harmonics=Hl, samples=samples)
 
-    def solve_level(self, car, omega, z0, c_guess, harmonics: int, *, lapack=True):
+    def solve_level(self, car, omega, z0, c_guess, harmonics: int, *, lapack=True, presolve=False):
         """One truncation, hb_size(harmonics): (`SteadyState`, c, more) where ``more``:
-        Newton converged but the tail is too large (worth doubling the harmonics)."""
+        Newton converged but the tail is too large (worth doubling the harmonics).
+        ``presolve``: Newton starts from the `presolved` solution (the first level of
+        `exact_sweep`)."""
         H, Hl = harmonics, self.hb_size(harmonics)
         p = scaled_point(car, omega, z0)
+        if presolve:
+            c_guess = self.presolved(p, c_guess, Hl, lapack)
         c, ok, dn, it, left = hb_newton(p, c_guess, Hl, self, lapack)
         tail = tail_ok(c, Hl, self.tail_tol)
         res = self.result(p, z0, c, Hl, H, ok & tail, dn, it, left, lapack)
         return res, c, ok & ~tail & jnp.all(jnp.isfinite(c))
+
+    def presolved(self, p, c_guess, Hl: int, lapack=True):
+        """The start at Hl harmonics refined by a cheaper balance first: Newton at
+        ``presolve`` harmonics (< Hl; 4x as many collocation points) from the truncated
+        guess, its solution padded with zeros where it converged inside the potential
+        well (else ``c_guess``). Newton at Hl then needs 1 to 2 steps instead of 3 to 6;
+        the converged orbit is the same (the Hl balance decides it)."""
+        Hp = self.presolve
+        if not 0 < Hp < Hl:
+            return c_guess
+        c0 = resize_vec(c_guess, Hl, Hp)
+        cp, ok, _, _, left = hb_newton(p, c0, Hp, self.at_level(Hp), lapack)
+        return jnp.where(ok & ~left, resize_vec(cp, Hp, Hl), c_guess)
 
     def result(self, p, z0, c, Hl: int, H: int, conv, dn, it, left, lapack=True):
         """The `SteadyState` (H reported harmonics) of the HB coefficients c (Hl)."""

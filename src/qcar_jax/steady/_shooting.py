@@ -9,6 +9,7 @@ HB truncation, slower: a check, and the benchmark's reference.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -47,9 +48,12 @@ class Shooting(AbstractPeriodicMethod):
     most ``max_flights`` flights per period; a point is converged when the Newton step
     (state in z0, switching times in rad) is below ``tol``, the summed embedded error
     estimate below ``err_tol`` (z0) and the orbit stays on each segment's side of the
-    switching surface. Where the harmonic-balance start is itself converged (no flight,
-    or one too short to show in its tail) its result is kept, bit for bit that of
-    ``hb`` (so below lift-off both contact models give identical results).
+    switching surface. Where the error estimate is above ``err_tol`` the steps are
+    doubled (once for one point; up to ``refine_steps`` times per point in `exact_sweep`,
+    which shoots only the points whose start reaches lift-off, see `._contact_sweep`).
+    Where the harmonic-balance start is itself converged and stays clear of lift-off
+    (`keep_harmonic_balance`) its result is kept, bit for bit that of ``hb`` (so below
+    lift-off both contact models give identical results).
     """
 
     solver: diffrax.AbstractSolver = eqx.field(static=True, default=diffrax.Dopri8())
@@ -61,9 +65,10 @@ class Shooting(AbstractPeriodicMethod):
     start: str = eqx.field(static=True, default="harmonic-balance")
     hb: HarmonicBalance = eqx.field(static=True, default=HarmonicBalance())
     samples: int = eqx.field(static=True, default=64)
-    steps: int = eqx.field(static=True, default=96)
+    steps: int = eqx.field(static=True, default=32)
+    refine_steps: int = eqx.field(static=True, default=2)
     max_flights: int = eqx.field(static=True, default=2)
-    err_tol: float = eqx.field(static=True, default=1e-9)
+    err_tol: float = eqx.field(static=True, default=1e-8)
 
     def __check_init__(self):
         if self.start not in ("harmonic-balance", "guess"):
@@ -92,28 +97,73 @@ class Shooting(AbstractPeriodicMethod):
         return res, c
 
     def _solve_contact(self, car, p, z0, c_guess, H, H_hb, lapack):
-        """Unilateral contact: HB start, then shooting with the switches located."""
+        """Unilateral contact: HB start, then shooting with the switches located (the
+        steps doubled once where the error estimate asks for it)."""
         res_hb = None
         c_hb = c_guess
         if self.start == "harmonic-balance":
             res_hb, c_hb = self.hb.solve(car, p.omega, z0, c_guess, H, lapack=lapack)
             c_hb = jnp.where(jnp.all(jnp.isfinite(c_hb)), c_hb, c_guess)
-        s0, fly0, k, many = start_switches(p, c_hb, H_hb, self.max_flights)
+        s0, fly0, k, many, umax = start_switches(p, c_hb, H_hb, self.max_flights)
         w0 = state_from_vec(c_hb, H_hb)
-        out = contact_shoot(p, w0, s0, fly0, k, H, self, lapack)
-        w, s, Phi, q, u1s, dn, ok, it, err, viol = out
-        conv = ok & (dn < self.tol) & ~many & (err < self.err_tol) & (viol < 1e3 * self.tol)
-        harm = Harmonics(
-            mean=q[:, 0] * p.scale, cos=q[:, 1 : H + 1] * p.scale, sin=q[:, H + 1 :] * p.scale
-        )
-        flight = flight_summary(s, k, fly0)
-        left = jnp.array(False)
-        res = orbit_result(p, z0, harm, Phi, u1s, w, conv, dn, it, left, lapack, flight)
-        c = vec_from_quadrature(q, H, H_hb)
-        if res_hb is not None:  # a converged HB start is exact already: keep it
-            res = where_result(res_hb.converged, res_hb, res)
-            c = jnp.where(res_hb.converged, c_hb, c)
+        res, c, fl = contact_result(p, z0, w0, s0, fly0, k, many, H, H_hb, self, lapack)
+        fine = dataclasses.replace(self, steps=2 * self.steps)
+
+        def refine(_):
+            return contact_result(p, z0, fl.w, fl.s, fly0, k, many, H, H_hb, fine, lapack)[:2]
+
+        res, c = jax.lax.cond(fl.newton & ~fl.err_ok, refine, lambda _: (res, c), None)
+        if res_hb is not None:  # a converged HB start without flight is exact: keep it
+            keep = keep_harmonic_balance(res_hb.converged, umax, k, res.converged)
+            res = where_result(keep, res_hb, res)
+            c = jnp.where(keep, c_hb, c)
         return res, c
+
+
+#: an HB start whose largest u1 comes within this of the lift-off value (units of z0) is
+#: checked by shooting even where it does not fly (the grid misses a grazing flight)
+FLY_MARGIN = 1e-3
+
+
+def keep_harmonic_balance(hb_converged, umax, k, shot_converged):
+    """Where a unilateral point keeps its harmonic-balance result (bit for bit that of the
+    bilateral model): HB converged and its orbit stays clear of lift-off (``umax``, the
+    largest u1 - gap of the start, below -`FLY_MARGIN`), or the shooting from it found no
+    flight (``k == 0``) and converged."""
+    return hb_converged & ((umax < -FLY_MARGIN) | ((k == 0) & shot_converged))
+
+
+class ContactIterate(eqx.Module):
+    """Where a contact shooting stopped: ``newton`` the Newton step is below ``tol``,
+    ``err_ok`` the error estimate below ``err_tol``, ``ok`` finite and ordered; ``w, s``
+    the last evaluated iterate, ``w_next, s_next`` the next one; ``it`` integrations."""
+
+    newton: jnp.ndarray
+    err_ok: jnp.ndarray
+    ok: jnp.ndarray
+    w: jnp.ndarray
+    s: jnp.ndarray
+    w_next: jnp.ndarray
+    s_next: jnp.ndarray
+    it: jnp.ndarray
+
+
+def contact_result(p, z0, w0, s0, fly0, k, many, H: int, H_hb: int, sh: Shooting, lapack=True):
+    """Shooting of a unilateral point from (w0, switching times s0) (`contact_shoot`):
+    (`SteadyState`, HB coefficient vector of the orbit (H_hb), `ContactIterate`)."""
+    out = contact_shoot(p, w0, s0, fly0, k, H, sh, lapack)
+    w, s, Phi, q, u1s, dn, ok, it, err, viol, w_next, s_next = out
+    newton = ok & (dn < sh.tol)
+    err_ok = err < sh.err_tol
+    conv = newton & ~many & err_ok & (viol < 1e3 * sh.tol)
+    harm = Harmonics(
+        mean=q[:, 0] * p.scale, cos=q[:, 1 : H + 1] * p.scale, sin=q[:, H + 1 :] * p.scale
+    )
+    flight = flight_summary(s, k, fly0)
+    left = jnp.zeros((), dtype=bool)
+    res = orbit_result(p, z0, harm, Phi, u1s, w, conv, dn, it, left, lapack, flight)
+    c = vec_from_quadrature(q, H, H_hb)
+    return res, c, ContactIterate(newton, err_ok, ok, w, s, w_next, s_next, it)
 
 
 def _vector_field(tau, y, args):

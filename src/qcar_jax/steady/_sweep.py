@@ -29,6 +29,7 @@ from jax.sharding import PartitionSpec as P
 
 from .._progress import Progress
 from ..model._car import PARAM_NAMES, QuarterCar
+from ._contact_sweep import shoot_flights, split_contact_method
 from ._harmonic_balance import HarmonicBalance, resize_vec
 from ._orbit import AbstractPeriodicMethod, start_vector
 from ._periodic import periodic_method
@@ -70,7 +71,7 @@ def _point_fn(
             c0 = c_prev
         if isinstance(method, HarmonicBalance):
             m = method.at_level(method.hb_size(H) if level is None else level)
-            return m.solve_level(car, omega, z0, c0, H, lapack=lapack)
+            return m.solve_level(car, omega, z0, c0, H, lapack=lapack, presolve=level is None)
         res = method.solve(car, omega, z0, c0, H, lapack=lapack)[0]
         return res, c0, jnp.zeros((), dtype=bool)
 
@@ -148,7 +149,7 @@ def exact_sweep(
     flagged (``converged=False``, ``escaped``) with NaN coefficients; they never
     abort the batch. Runs with x64 (float64) enabled.
     """
-    method = periodic_method(method, car)
+    method, shoot = split_contact_method(periodic_method(method, car), car)
     H = int(harmonics)
     if H < 1:
         raise ValueError(f"harmonics must be >= 1, got {harmonics}")
@@ -164,6 +165,15 @@ def exact_sweep(
     nd = mesh.devices.size
     chunk = _chunk_size(n, chunk_size, nd)
     fn = _compiled(method, H, H_hb, int(guess_order), mesh, car.contact)
+    esc = (method, H, int(guess_order), mesh, car.contact)
+    res = _run_chunks(X, fn, chunk, esc, shoot, progress)
+    return jax.tree.map(lambda a: a.reshape(shape + a.shape[1:]), res)
+
+
+def _run_chunks(X: np.ndarray, fn, chunk: int, esc, shoot, progress) -> SteadyState:
+    """The rows X (n, 9) in fixed-size chunks through ``fn``, each chunk finished on the
+    host (`_finish_chunk`, `_host_floquet`), with the progress bar; concatenated."""
+    n, mesh = X.shape[0], esc[3]
     sharding = NamedSharding(mesh, P(_AXIS))
     n_chunks = max(1, math.ceil(n / chunk))
     if isinstance(progress, Progress):
@@ -182,8 +192,7 @@ def exact_sweep(
                 blk = np.concatenate([blk, np.repeat(blk[-1:], chunk - m, axis=0)], 0)
             xs = jax.make_array_from_callback(blk.shape, sharding, lambda idx, b=blk: b[idx])
             out = jax.tree.map(lambda a, m=m: _to_host(a)[:m], fn(xs))
-            esc = (method, H, int(guess_order), mesh, car.contact)
-            out = _escalate(esc, blk[:m], *out)
+            out = _finish_chunk(esc, shoot, blk[:m], out)
             if not _uses_lapack(mesh):
                 out = _host_floquet(out)
             parts.append(out)
@@ -191,8 +200,27 @@ def exact_sweep(
     finally:
         if own:
             bar.__exit__(None, None, None)
-    res = jax.tree.map(lambda *a: np.concatenate(a, axis=0), *parts)
-    return jax.tree.map(lambda a: a.reshape(shape + a.shape[1:]), res)
+    return jax.tree.map(lambda *a: np.concatenate(a, axis=0), *parts)
+
+
+def _finish_chunk(esc, shoot, rows: np.ndarray, out):
+    """The chunk's points whose tail asks for more harmonics escalated (`_escalate`); with
+    ``shoot`` (a unilateral sweep, `split_contact_method`) only those that stay clear of
+    lift-off, the others shot (`shoot_flights`)."""
+    if shoot is None:
+        return _escalate(esc, rows, *out)
+    _, H, guess_order, mesh, contact = esc
+    return shoot_flights(
+        shoot,
+        rows,
+        *out,
+        H=H,
+        mesh=mesh,
+        lapack=_uses_lapack(mesh),
+        contact=contact,
+        guess_order=guess_order,
+        escalate=lambda r, c, more: _escalate(esc, rows, r, c, more),
+    )
 
 
 def _escalate(esc, rows: np.ndarray, res: SteadyState, c: np.ndarray, more: np.ndarray):
