@@ -1,36 +1,51 @@
 """Road holding as a tuning constraint: the probability that the tire loses contact
-(issue 11 item 5).
+(issue 11 item 5; docs/tuning.md, "Road holding").
 
-- The two first-order Edgeworth forms of P(F_dyn < -W) (in the tire elongation, in the
-  tire load) describe the same event: they differ at O(mu1^2) only (halving mu1 divides
-  their difference by ~4), and the elongation form is the ``tension_fraction`` metric.
-- Tuning for comfort on a class D road with ``max_liftoff_probability``: the constraint
-  is active at its limit, and a simulation of the tuned car on the road realisation
-  measures the fraction of time with x1 > 0 within 3 batch-means standard errors of the
-  prediction, while the Gaussian (linear) prediction is rejected.
+- The two first-order Edgeworth forms of the bilateral P(x1 > 0) (in the tire elongation,
+  in the tire load) describe the same event: they differ at O(mu1^2) only (halving mu1
+  divides their difference by ~4), and the elongation form is the ``tension_fraction``.
+- The predicted airborne fraction of a unilateral tire (lift-off rate x mean flight,
+  `ride._liftoff`): its pieces against independent references (the exact in-flight
+  impulse response, the exact mean bilateral excursion P/nu), and the design that comfort
+  tuning with ``max_liftoff_probability = 0.03`` returns sits on that constraint.
+- That design simulated with unilateral contact on the road realisation: airborne
+  fraction, mean flight duration and lift-off rate within 3 batch-means standard errors
+  of the predictions.
 """
 
 from __future__ import annotations
 
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
+from scipy.linalg import expm
 
 from qcar_jax import QuarterCar
 from qcar_jax._errors import QcarInputError
 from qcar_jax.cli import main
 from qcar_jax.model._roads import ISO8608, RoadSpectrum
 from qcar_jax.report._tune import liftoff_dict, liftoff_warning
-from qcar_jax.ride._metrics import liftoff_probability, metrics_from_statistics, simulated_metrics
+from qcar_jax.ride._liftoff import airborne_fraction, flight_statistics, wheel_impulse_response
+from qcar_jax.ride._metrics import (
+    liftoff_probability,
+    metrics_from_statistics,
+    simulated_metrics,
+    static_sag,
+)
 from qcar_jax.ride._spectral import response_statistics
-from qcar_jax.ride._tuning import make_problem, tune
+from qcar_jax.ride._tuning import make_problem
 
-#: contact model of the validation simulation. The unilateral simulate with event-located
-#: lift-off (issue 11 item 2) is being written beside this work and did not yet run a
-#: class D road; while flights are short the bilateral x1 > 0 fraction is the same event
-#: statistic (the tire force at x1 = 0 is zero in both models), so it validates the
-#: prediction until then. `qcar tune --max-liftoff` tries unilateral first.
-VALIDATION_CONTACT = "bilateral"
+#: the design that `tune(passenger, road_d spectrum, objective="comfort",
+#: max_liftoff_probability=0.03)` returns (k2 on the 0.25 m static sag limit, c2 where the
+#: predicted airborne fraction is 0.03; both constraints active, docs/tuning.md). Kept as
+#: numbers: the tuning's compilation takes minutes; `test_tuned_design_on_liftoff_limit`
+#: checks that it is on both constraints.
+TUNED = {"k2": 11772.0, "c2": 782.1468512243857}
+#: validation simulation [s] (10 batches of 19.5 s after a 5 s transient, longer than
+#: the ~7 s beat of the 400 road sinusoids); the batch-means standard error of the airborne
+#: fraction is then ~3.6 % of it (400 s: 2.5 %, docs/tuning.md)
+SIM_T = 200.0
 
 
 @pytest.fixture(scope="module")
@@ -63,26 +78,78 @@ def test_liftoff_forms_agree_to_second_order(road_d):
         make_problem(car, sp, max_liftoff_probability=1.0)
 
 
+@pytest.fixture(scope="module")
+def tuned_car():
+    return QuarterCar.preset("passenger").replace(**TUNED)
+
+
+def test_flight_model_pieces(road_d, tuned_car):
+    """The in-flight wheel impulse response against the matrix exponential of the flight
+    equations (under- and overdamped), and the Slepian mean-path bilateral excursion
+    against the exact mean excursion above a level, P(x1 > 0)/nu (level-crossing theory):
+    within 3 % (the mean path drops the random part of the gap; measured 1.4 %)."""
+    taus = np.array([0.0, 0.004, 0.02, 0.1, 0.5])
+    for c2 in (float(tuned_car.c2), 6000.0):
+        car = tuned_car.replace(c2=c2)
+        m1, m2, k2 = 40.0, 300.0, 11772.0
+        A = np.array(
+            [
+                [0, 0, 1, 0],
+                [0, 0, -1, 1],
+                [0, k2 / m1, -c2 / m1, c2 / m1],
+                [0, -k2 / m2, c2 / m2, -c2 / m2],
+            ]
+        )
+        ref = [(expm(A * t) @ [0, 0, 1 / m1, 0])[0] for t in taus]
+        np.testing.assert_allclose(wheel_impulse_response(car, taus), ref, rtol=1e-10, atol=1e-16)
+    _, sp = road_d
+    fs = flight_statistics(tuned_car, sp)
+    assert abs(float(fs.excursion_ratio) - 1.0) < 0.03, float(fs.excursion_ratio)
+    # the flight outlasts the bilateral excursion (no tire pulls the wheel back)
+    assert float(fs.mean_flight) > 1.05 * float(fs.mean_excursion)
+    assert float(fs.airborne_fraction) == pytest.approx(
+        float(fs.liftoff_rate * fs.mean_flight), rel=1e-14
+    )
+
+
+def test_tuned_design_on_liftoff_limit(road_d, tuned_car):
+    """The recorded tuned design (`TUNED`) is on both constraints of its tuning: the
+    tuning problem's lift-off value (the predicted airborne fraction) is 0.03 and the
+    static sag m2 g / k2 is 0.25 m, to the KKT polish's rounding."""
+    _, sp = road_d
+    problem = make_problem(QuarterCar.preset("passenger"), sp, max_liftoff_probability=0.03)
+    lift = float(problem.metrics_and_liftoff(tuned_car)[1])
+    assert lift == pytest.approx(0.03, rel=1e-7)
+    assert lift == pytest.approx(float(airborne_fraction(tuned_car, sp)), rel=1e-7)
+    assert float(static_sag(tuned_car)) == pytest.approx(0.25, rel=1e-12)
+
+
 @pytest.mark.slow
-def test_tuned_liftoff_probability_against_simulation(road_d):
-    """Comfort tuning with P(contact loss) <= 3 % on a class D road at 20 m/s: active
-    constraint, and a 200 s simulation (10 batches of 19.5 s, longer than the 7 s beat
-    of the 400 road sinusoids) measures the x1 > 0 fraction within 3 standard errors of
-    3 %; the Gaussian prediction (no mu1 corrections) lies more than 3 of them away."""
+def test_airborne_fraction_against_unilateral_simulation(road_d, tuned_car):
+    """The tuned design with unilateral contact, `SIM_T` s on the class D road at 20 m/s:
+    the simulated airborne fraction (from the located switches), mean flight and lift-off
+    rate within 3 batch-means standard errors of the frequency-domain predictions
+    (`ride._liftoff`; docs/tuning.md gives 400 s runs: the flight to 0.1 s.e., the rate
+    ~5 % high, ~2.5 s.e.)."""
     road, sp = road_d
-    car = QuarterCar.preset("passenger")
-    res = tune(car, sp, objective="comfort", max_liftoff_probability=0.03)
-    i = res.constraint_names.index("liftoff_probability")
-    assert bool(res.converged) and bool(res.active[i])
-    pred = float(res.liftoff_probability)
-    assert pred == pytest.approx(0.03, rel=1e-6)
-    sim_car = res.car.with_contact(VALIDATION_CONTACT)
-    est, se, _ = simulated_metrics(sim_car, road, 200.0, batches=10)
+    fs = flight_statistics(tuned_car, sp)
+    sim_car = tuned_car.with_contact("unilateral")
+    est, se, sim = simulated_metrics(sim_car, road, SIM_T, batches=10)
     frac, err = float(est.tension_fraction), float(se.tension_fraction)
-    assert err < 0.1 * pred  # the comparison has teeth
-    assert abs(frac - pred) < 3 * err, (frac, pred, err)
-    gauss = float(liftoff_probability(response_statistics(res.car, sp), nonlinear=False))
-    assert abs(frac - gauss) > 3 * err, (frac, gauss, err)
+    assert err < 0.06 * frac  # the comparison has teeth
+    assert abs(frac - float(fs.airborne_fraction)) < 3 * err, (frac, fs.airborne_fraction, err)
+    # the pieces, from the located lift-off / touchdown times (batch means over 10 batches)
+    tsw = np.asarray(sim.t_switch)[: int(sim.n_switches)]
+    lo, td = tsw[0::2], np.append(tsw[1::2], SIM_T)[: len(tsw[0::2])]
+    edges = np.linspace(5.0, SIM_T, 11)
+    rate, dur = [], []
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        k = (lo >= a) & (lo < b)
+        rate.append(k.sum() / (b - a))
+        dur.append(np.mean(td[k] - lo[k]))
+    for vals, pred in ((rate, fs.liftoff_rate), (dur, fs.mean_flight)):
+        m, s = np.mean(vals), np.std(vals, ddof=1) / np.sqrt(len(vals))
+        assert abs(m - float(pred)) < 3 * s, (m, float(pred), s)
 
 
 def test_cli_liftoff_limit_checked(tmp_path, capsys):

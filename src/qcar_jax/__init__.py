@@ -79,6 +79,7 @@ _EXPORTS = {
         "sweep_warnings",
         "tune_document",
     ),
+    ".ride._liftoff": ("FlightStatistics", "airborne_fraction", "flight_statistics"),
     ".ride._metrics": (
         "METRIC_NAMES",
         "Metrics",

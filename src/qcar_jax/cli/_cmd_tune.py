@@ -73,10 +73,11 @@ def _add_problem_options(p) -> None:
         type=finite_float,
         default=None,
         metavar="P",
-        help="road holding: limit on the probability that the tire loses contact, "
-        "P(dynamic tire load < -static load) (frequency domain, with the mu1 corrections); "
-        "the optimum is then validated by a simulation with unilateral contact, which "
-        "reports the airborne fraction beside the prediction",
+        help="road holding: limit on the predicted airborne fraction, the fraction of time "
+        "the wheel is off the road (lift-off rate by Rice's formula with the mu1 "
+        "corrections, times the mean flight of the unilateral tire; docs/tuning.md); the "
+        "optimum is then validated by a simulation with unilateral contact, which reports "
+        "the measured airborne fraction beside the prediction",
     )
     p.add_argument(
         "--max-static-sag",

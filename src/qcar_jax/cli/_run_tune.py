@@ -167,8 +167,9 @@ def _validate(prog, args, res, road):
     """Metrics of the optimum by simulation of the road, their standard errors and the
     contact model simulated (None, None, None with --validate-t1 0). With --max-liftoff
     (or a unilateral car) the simulation has unilateral contact, so that its x1 > 0
-    fraction is the airborne fraction; should that simulation fail, the bilateral one
-    (the same event statistic while flights are short) is used, with a warning."""
+    fraction is the airborne fraction (the prediction's quantity); should that simulation
+    fail, the bilateral one is used, with a warning (its tension fraction runs ~9 % below
+    the airborne fraction on a class D road, docs/tuning.md)."""
     if not args.validate_t1 > 0:
         return None, None, None
     prog.message(f"validating by simulation ({args.validate_t1:g} s of road)")

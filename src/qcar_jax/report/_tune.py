@@ -121,12 +121,13 @@ def tune_warnings(
 def liftoff_dict(
     res: TuningResult, validated: dict | None, validated_stderr: dict | None, contact
 ) -> dict:
-    """The ``liftoff`` entry: the predicted probability that the tire loses contact at
-    the optimum (``predicted``, `liftoff_probability`) beside the fraction of time the
-    validation simulation had x1 > 0 (``simulated``, with its batch-means
-    ``simulated_stderr``; None without a simulation) and the ``contact`` model it ran
-    with (``"unilateral"``: the airborne fraction; ``"bilateral"``: the tension fraction,
-    the same event while flights are short)."""
+    """The ``liftoff`` entry: the predicted probability that the tire is off the road at
+    the optimum (``predicted``: the airborne fraction of a unilateral tire,
+    `ride._liftoff.airborne_fraction`) beside the fraction of time the validation
+    simulation had x1 > 0 (``simulated``, with its batch-means ``simulated_stderr``; None
+    without a simulation) and the ``contact`` model it ran with (``"unilateral"``: the
+    airborne fraction; ``"bilateral"``, the fallback: the tension fraction, which is
+    ~10 % below the airborne fraction on a class D road, docs/tuning.md)."""
     sim = None if validated is None else validated["tension_fraction"]
     se = None if validated_stderr is None else validated_stderr["tension_fraction"]
     return {
@@ -138,8 +139,8 @@ def liftoff_dict(
 
 
 def liftoff_warning(liftoff: dict | None) -> list[str]:
-    """A warning where the simulated airborne (x1 > 0) fraction and the predicted lift-off
-    probability differ by more than 4 standard errors (+ 1e-4)."""
+    """A warning where the simulated airborne (x1 > 0) fraction and the predicted one
+    differ by more than 4 standard errors (+ 1e-4)."""
     if not liftoff or liftoff["simulated"] is None:
         return []
     p, s, se = liftoff["predicted"], liftoff["simulated"], liftoff["simulated_stderr"]
@@ -147,7 +148,7 @@ def liftoff_warning(liftoff: dict | None) -> list[str]:
         return []
     return [
         f"the simulated {liftoff['contact']} x1 > 0 fraction {s:.4g} differs from the "
-        f"predicted lift-off probability {p:.4g} by more than 4 standard errors ({se:.2g})"
+        f"predicted airborne fraction {p:.4g} by more than 4 standard errors ({se:.2g})"
     ]
 
 

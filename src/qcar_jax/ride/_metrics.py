@@ -8,7 +8,8 @@ Six metrics (SI units, names fixed by docs/formats.md):
 - ``rms_tire_load`` [N]: RMS dynamic tire load, tire force minus (m1+m2) g.
 - ``rms_tire_load_rel`` [-]: the same divided by the static load (m1+m2) g.
 - ``tension_fraction`` [-]: fraction of time the tire is in tension, x1 > 0 (it
-  would lift off): the dynamic tire load exceeds the static load in unloading.
+  would lift off): the dynamic tire load exceeds the static load in unloading. (The
+  airborne fraction of a unilateral tire, somewhat larger, is in `_liftoff`.)
 
 Frequency domain (`road_metrics`): from `response_statistics`. RMS values are
 the linear ones about the true equilibrium (their first nonlinear correction,
@@ -111,12 +112,12 @@ def liftoff_probability(
       (its O(mu1) correction vanishes), third cumulant kappa^3 k3 + 6 mu1 kappa^2 sigma^4
       (the second term: the quadratic tire law acting on the Gaussian xi1).
 
-    The two agree to O(mu1^2). Checked against simulation (docs/tuning.md): on a class D
-    road at a few per cent the elongation form is within the simulation's standard error,
-    the load form ~10 % high and the Gaussian (``nonlinear=False``) ~20 % low, so the
-    elongation form is the road-holding constraint of `tune` (``max_liftoff_probability``).
-    For a unilateral tire it predicts the airborne fraction of time (the free flight,
-    with no tire force, is not modelled).
+    The two agree to O(mu1^2). Checked against the *bilateral* simulation (docs/tuning.md):
+    on a class D road at a few per cent the elongation form is within the simulation's
+    standard error, the load form ~10 % high and the Gaussian (``nonlinear=False``) ~20 %
+    low. A unilateral tire is airborne ~9 % longer than this (nothing pulls the wheel back
+    in flight): its airborne fraction, the road-holding constraint of `tune`
+    (``max_liftoff_probability``), is `_liftoff.airborne_fraction`, built on this tail.
     """
     if variable not in LIFTOFF_VARIABLES:
         raise QcarInputError(f"unknown variable {variable!r}; use elongation or load")

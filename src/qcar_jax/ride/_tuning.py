@@ -11,7 +11,8 @@ normalisation is held fixed), w = 1 for ``"comfort"``, 0 for
 ``"road-holding"``, W for ``"weighted:W"``; subject to
 
     rms_travel <= max_travel,  tension_fraction <= max_tension,
-    liftoff_probability <= max_liftoff_probability  (road holding: P(F_dyn < -W)),
+    liftoff_probability <= max_liftoff_probability  (road holding: the predicted
+        airborne fraction of a unilateral tire, `_liftoff.airborne_fraction`),
     static_sag = m2 g / k2 <= max_static_sag  (when k2 is tuned),  lo <= p <= hi.
 
 Metrics are the frequency-domain ones (`road_metrics`), differentiable. The static
@@ -67,9 +68,9 @@ from ..model._car import PARAM_NAMES, QuarterCar, validate
 from ..model._roads import RoadSpectrum
 from ..model._unknowns import LOG_PARAMS, TRANSFORMABLE, ParameterTransform
 from ._defaults import DEFAULT_MAX_STATIC_SAG
+from ._liftoff import airborne_fraction
 from ._metrics import (
     Metrics,
-    liftoff_probability,
     metrics_from_statistics,
     road_metrics,
     static_sag,
@@ -123,8 +124,9 @@ class TuningResult(eqx.Module):
     constraints, then upper bounds, then lower bounds). ``active``: which were
     active. ``kkt_residual``: max |F| after the polish. ``converged``: the
     polish succeeded. ``weight``: w. ``liftoff_probability``: the predicted probability
-    that the tire loses contact at the optimum (`liftoff_probability`, with the
-    nonlinear corrections unless the problem is linear), constrained or not.
+    that the tire is off the road at the optimum, the airborne fraction of a unilateral
+    tire (`_liftoff.airborne_fraction`, with the nonlinear corrections unless the problem
+    is linear), constrained or not.
     """
 
     names: tuple = eqx.field(static=True)
@@ -202,9 +204,10 @@ class _Problem(eqx.Module):
         return self.metrics_and_liftoff(car, full=full)[0]
 
     def metrics_and_liftoff(self, car, *, full=False):
-        """(`Metrics`, `liftoff_probability`) of ``car``: those the problem needs (the
+        """(`Metrics`, lift-off probability) of ``car``: those the problem needs (the
         lift-off probability None unless constrained), or (``full``) all of them with the
-        nonlinear corrections."""
+        nonlinear corrections. The lift-off probability is the predicted airborne fraction
+        of a unilateral tire (`_liftoff.airborne_fraction`)."""
         nonlinear = self.nonlinear if full else self.need_skew
         st = response_statistics(
             car,
@@ -216,7 +219,11 @@ class _Problem(eqx.Module):
             skew_nodes=self.skew_nodes,
         )
         want = full or "liftoff_probability" in self.constraint_names
-        lift = liftoff_probability(st, nonlinear=nonlinear) if want else None
+        lift = (
+            airborne_fraction(car, self.spectrum, st, nonlinear=nonlinear, nodes=self.nodes)
+            if want
+            else None
+        )
         return metrics_from_statistics(st), lift
 
     def parts(self, u, w, theta=None):
@@ -237,7 +244,7 @@ class _Problem(eqx.Module):
 
 def constraint_value(name: str, metrics: Metrics, car: QuarterCar, liftoff=None):
     """The value of constraint ``name`` (in `CONSTRAINT_NAMES`): `static_sag` of
-    ``car`` [m], ``liftoff`` (the `liftoff_probability`) for ``"liftoff_probability"``,
+    ``car`` [m], ``liftoff`` (the predicted airborne fraction) for ``"liftoff_probability"``,
     else the metric of that name."""
     if name == "static_sag":
         return static_sag(car)
@@ -637,7 +644,8 @@ def tune(
         tune: tuned parameter names among k1, k2, c2, mu1.
         max_travel: limit on rms_travel [m]; max_tension: limit on tension_fraction.
         max_liftoff_probability: limit on the probability that the tire loses contact,
-            `liftoff_probability` = P(F_dyn < -W) (road holding; docs/tuning.md).
+            the predicted airborne fraction of a unilateral tire (road holding;
+            `_liftoff.airborne_fraction`, docs/tuning.md).
         max_static_sag: limit on the static sag m2 g / k2 [m] where k2 is tuned
             (default `DEFAULT_MAX_STATIC_SAG` = 0.25 m, body bounce >= 1 Hz; None: off).
         bounds: {name: (lo, hi)} in SI units (default: [p/5, 5 p] for stiffness
