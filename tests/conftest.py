@@ -21,6 +21,9 @@ compiled programs stay shared within a file; a file of independent heavy tests m
 import os
 
 os.environ.setdefault("EQX_ON_ERROR", "nan")  # before Equinox is imported (see above)
+# one BLAS thread per test process, as the qcar console script sets (src/qcar_entry.py): two
+# workers on two cores, and small solves that extra threads only slow down
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import jax  # noqa: E402
 
@@ -97,3 +100,12 @@ def eqx_raise():
 @pytest.fixture(scope="session")
 def passenger() -> QuarterCar:
     return QuarterCar.preset("passenger")
+
+
+def pytest_runtest_logreport(report):
+    """``QCAR_TEST_TIMES=FILE``: append each test phase's duration as it ends (seconds, phase,
+    test id; tab-separated), to keep the suite's budget in view while a run is in progress."""
+    path = os.environ.get("QCAR_TEST_TIMES")
+    if path and not os.environ.get("PYTEST_XDIST_WORKER"):
+        with open(path, "a", encoding="utf-8") as f:
+            f.write(f"{report.duration:.2f}\t{report.when}\t{report.nodeid}\n")

@@ -333,6 +333,7 @@ def _scalar(car, omega, z0):
     )
 
 
+@pytest.mark.slow
 def test_gradients_vs_central_differences(grad_point):
     """d/d(every parameter, omega, z0) of a functional of the harmonics, tire load and x1
     extreme, against central differences (float64)."""
@@ -363,6 +364,7 @@ def test_gradients_vs_central_differences(grad_point):
         np.testing.assert_allclose(getattr(gs, name), fd, rtol=2e-6, err_msg=name)
 
 
+@pytest.mark.slow
 def test_sweep_equals_pointwise(passenger):
     """10^5 frequencies, batched (chunked) = vmapped = scalar calls; no recompilation for
     new parameter values."""

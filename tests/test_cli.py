@@ -110,6 +110,7 @@ def test_simulate_csv(capsys, tmp_path):
     np.testing.assert_allclose(data[:, 3], np.asarray(sim.x2), rtol=1e-15)
 
 
+@pytest.mark.slow
 def test_simulate_escape_warns_and_truncates(capsys, tmp_path):
     out = tmp_path / "esc.csv"
     code, _, err = run(
@@ -121,6 +122,7 @@ def test_simulate_escape_warns_and_truncates(capsys, tmp_path):
     assert 10 < len(data) < 1001 and np.all(np.isfinite(data))
 
 
+@pytest.mark.slow
 def test_simulate_max_steps_error(capsys, tmp_path):
     out = tmp_path / "x.csv"
     code, _, err = run(

@@ -72,6 +72,7 @@ def test_fit_model_reproduces_v1_v2(sim_csv, passenger):
             assert np.max(e) / np.max(np.abs(y[:, i])) < tol, (c, roads, np.max(e))
 
 
+@pytest.mark.slow
 def test_chain_simulate_fit_sweep_tune(sim_csv, tmp_path, capsys, passenger):
     """simulate -> fit (no --ignore) -> sweep and tune with --params fit.json."""
     fit_json = tmp_path / "fit.json"

@@ -144,6 +144,7 @@ def test_floquet_multipliers_equal_finite_difference_monodromy(orbit, params, un
     assert 0.5 < float(orbit.max_floquet[0]) < 1.0 and bool(orbit.stable[0])
 
 
+@pytest.mark.slow
 def test_harmonic_balance_error_falls_with_harmonics(orbit, uni):
     """Harmonic balance with the piecewise force at the collocation points converges
     slowly (the force has a kink at lift-off and touchdown): its error against shooting,

@@ -340,6 +340,7 @@ def test_contact_choices_match_model_and_tension_warnings_name_the_option():
     assert "1 of 2" in line and line.endswith(LIFT_OFF_HINT)
 
 
+@pytest.mark.slow
 def test_cli_unilateral_contact_column_and_summary(capsys, tmp_path):
     out, summ = tmp_path / "u.csv", tmp_path / "u.json"
     code = main(
@@ -384,6 +385,7 @@ def test_cli_contact_option_errors_and_params(capsys, tmp_path):
     assert vehicle_from_args(args).contact == "unilateral"
 
 
+@pytest.mark.slow
 def test_rough_road_flights_and_grazes_stay_physical():
     """A class D road at 20 m/s on a soft design: tens of flights, some shorter than one
     step (a lift-off whose touchdown falls in the same step). Every sample flagged airborne

@@ -13,6 +13,7 @@ import pytest
 
 from qcar_jax import Chirp, fit, make_log, synthetic_log
 from qcar_jax.identify import _eiv as E
+from qcar_jax.identify._fit import fit_estimators
 from qcar_jax.identify._problem import build_problem, evaluate, log_residuals
 from qcar_jax.model._equations import LIFT_OFF_HINT
 
@@ -160,6 +161,25 @@ def test_eiv_fit_json_and_bound(passenger, clean):
     np.testing.assert_allclose(res.profile[0], np.asarray(res.problem.logs[0].z))
     # the estimated profile is closer to the true z than the measured one
     assert np.std(res.profile[0] - clean["z"]) < np.std(np.asarray(log.z) - clean["z"])
+
+
+def test_fit_estimators_equal_separate_fits(passenger, clean):
+    """`fit_estimators` (the estimators of docs/fitting.md "Coverage" sharing their
+    least-squares stage) returns for each estimator the result of `fit` with its options:
+    the same computations, so the estimates and standard errors agree to rounding (1e-9
+    of a standard error; they are bitwise equal in practice)."""
+    log = _noisy(clean, 9)
+    both = fit_estimators(
+        passenger, log, ("corrected", "eiv"), init=_start(passenger), continuation=False
+    )
+    for name, opts in (("corrected", dict(estimator="plain")), ("eiv", {})):
+        ref = fit(passenger, log, init=_start(passenger), continuation=False, **opts)
+        got = both[name]
+        assert got.estimator == ref.estimator and got.warnings == ref.warnings, name
+        for n in NAMES:
+            assert abs(got.params[n] - ref.params[n]) <= 1e-9 * ref.stderr[n], (name, n)
+            assert abs(got.stderr[n] / ref.stderr[n] - 1) <= 1e-9, (name, n)
+    assert both["corrected"].bias_correction  # the correction was applied
 
 
 @pytest.mark.slow

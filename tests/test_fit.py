@@ -222,6 +222,7 @@ def test_gradients_against_central_differences(passenger, clean):
     assert abs(fd - float(A[0] @ np.asarray(v))) < 1e-6 * abs(fd)
 
 
+@pytest.mark.slow
 def test_optimizers_agree(passenger, clean):
     """optax Adam, optimistix LM and the built-in LM reach one optimum."""
     log = _noisy(clean, 3)
@@ -249,6 +250,7 @@ def test_optimizers_agree(passenger, clean):
     assert sgd.iterations == 5 and sgd.optimizer == "GradientTransformationExtraArgs"
 
 
+@pytest.mark.slow
 def test_multi_log_information_adds(passenger, clean):
     """Two logs of one vehicle share the parameters: the joint fit's Fisher
     information is the sum of the single fits' (at the same optimum)."""
@@ -296,6 +298,7 @@ def test_fleet_equals_vehicle_by_vehicle(passenger):
         assert fr.converged
 
 
+@pytest.mark.slow
 def test_unidentified_mu1_warns(passenger):
     """A small-amplitude log seen through accelerations only does not show
     the tire's nonlinearity: mu1 is named in a warning."""
@@ -306,6 +309,7 @@ def test_unidentified_mu1_warns(passenger):
     assert not any(w.startswith("k2 is not") for w in res.warnings)
 
 
+@pytest.mark.slow
 def test_escaping_start_is_retried_or_reported(passenger):
     """A start whose simulation escapes the well is retried from a smaller
     mu1 (warning), or reported when mu1 is not fitted."""
@@ -340,6 +344,7 @@ def test_checkpoint_and_resume(passenger, clean, tmp_path):
         fit(passenger, other, checkpoint=str(ck), resume=True)
 
 
+@pytest.mark.slow
 def test_offsets_and_initial_state_nuisance(passenger, clean):
     """A constant sensor offset on a1 and a log that does not start at rest
     are absorbed by the nuisance terms; the parameters stay on the truth."""
@@ -381,6 +386,11 @@ def test_bad_fit_arguments(passenger, clean):
         fit(passenger, log, optimizer="bfgs")
     with pytest.raises(QcarInputError, match="no static equilibrium"):
         fit(passenger, log, init={"mu1": 1e8})
+
+
+@pytest.mark.slow
+def test_tiny_log_fits(passenger, clean):
+    """A 30-sample log with one channel still gives a finite estimate (its own programs)."""
     t = T[:30]
     tiny = make_log(t, clean["z"][:30], {"a2": clean["a2"][:30]})
     fit_ok = fit(passenger, tiny, fit=("k2",))

@@ -75,6 +75,7 @@ def test_fit_json_contract(logs, tmp_path, capsys, passenger):
     assert not list(tmp_path.glob(".*tmp"))  # atomic writes leave no temporaries
 
 
+@pytest.mark.slow
 def test_fit_subset_stdout_and_order(logs, capsys, passenger):
     rc, out, err = _run(capsys, "fit", logs / "u.csv", "--fit", "mu1,k1", "--quiet")
     assert rc == 0, err
@@ -83,6 +84,7 @@ def test_fit_subset_stdout_and_order(logs, capsys, passenger):
     assert doc["params"]["k2"] == float(passenger.k2)
 
 
+@pytest.mark.slow
 def test_fleet_via_cli(logs, capsys):
     rc, out, err = _run(capsys, "fit", logs / "a.csv", logs / "b.npz", "--fleet", "--quiet")
     assert rc == 0, err
@@ -91,6 +93,7 @@ def test_fleet_via_cli(logs, capsys):
     assert abs(doc["fleet"]["car2"]["params"]["k1"] / 1.8e5 - 1) < 5e-3
 
 
+@pytest.mark.slow
 def test_checkpoint_resume_via_cli(logs, tmp_path, capsys):
     ck = tmp_path / "ck.npz"
     rc, out, err = _run(
@@ -160,7 +163,7 @@ def good_rows():
         ("unknown", "unknown column.*wheel_speed"),
     ],
 )
-def test_bad_logs_via_cli(tmp_path, capsys, good_rows, case, match):
+def test_bad_logs_via_cli(tmp_path, capsys, good_rows, case, match, monkeypatch):
     header = ["t", "z", "x1"]
     rows = good_rows.copy()
     if case == "no_t":
@@ -186,11 +189,21 @@ def test_bad_logs_via_cli(tmp_path, capsys, good_rows, case, match):
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in err
     assert __import__("re").search(match, lines[0]), lines[0]
-    if case == "unknown":  # --ignore makes it valid input
+    if case == "unknown":  # --ignore makes it valid input: the log reaches the fit
+        import qcar_jax.identify._fit as F
+
+        seen = {}
+
+        def spy(*a, **k):
+            seen["columns"] = True
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(F, "fit", spy)
         rc, _, err = _run(capsys, "fit", p, "--ignore", "wheel_speed", "--fit", "k1", "--quiet")
-        assert rc == 0, err
+        assert rc == 130 and "columns" in seen, err
 
 
+@pytest.mark.slow
 def test_mixed_vehicles_via_cli(logs, capsys):
     for other in ("b.npz", "u.csv"):
         rc, out, err = _run(capsys, "fit", logs / "a.csv", logs / other)

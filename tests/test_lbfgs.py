@@ -46,6 +46,7 @@ def fits(setup):
     return fit(car, log, optimizer="lm", **kw), fit(car, log, optimizer="lbfgs", **kw)
 
 
+@pytest.mark.slow
 def test_lbfgs_reaches_the_lm_optimum(fits):
     """Both converge; every parameter within 0.01 Cramer-Rao standard errors of
     LM's (with z_noise=False the reported stderr is that bound, the smallest
@@ -62,6 +63,7 @@ def test_lbfgs_reaches_the_lm_optimum(fits):
     assert abs(lm.loss - lb.loss) <= 1e-8 * lm.loss
 
 
+@pytest.mark.slow
 def test_gradient_matches_finite_differences(setup):
     """grad of `gn_loss` (J^T r from the forward-mode Jacobian, a custom JVP)
     against central differences of the loss with step 1e-5 in the unknowns:

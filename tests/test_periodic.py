@@ -125,14 +125,49 @@ def ref_results(passenger):
     z0 = np.array([c[3] for c in CASES])
     hb = sweep(batch, om, z0)
     sh = sweep(batch, om, z0, method=Shooting())
-    refs = [scipy_steady_state(c, o, z) for c, o, z in zip(cars, om, z0, strict=True)]
-    return hb, sh, refs, z0
+    return hb, sh, cars, z0
+
+
+@pytest.fixture(scope="module")
+def long_refs(ref_results):
+    """SciPy from rest until the state repeats (up to 3000 periods per case, ~1 min)."""
+    _, _, cars, z0 = ref_results
+    om = [c[2] for c in CASES]
+    return [scipy_steady_state(c, o, z) for c, o, z in zip(cars, om, z0, strict=True)]
 
 
 @pytest.mark.parametrize("i", range(len(CASES)), ids=[c[0] for c in CASES])
+def test_scipy_period_map_returns_to_the_orbit(ref_results, i):
+    """One period of SciPy DOP853 (rtol 1e-12, eq (3) of docs/model.md) from the harmonic-
+    balance orbit's state at t = 0 returns to it, and its Fourier quadrature over that period
+    gives the reported coefficients: the orbit is a periodic orbit of the exact equations.
+    (That it is the one reached from rest is the slow check below; its stability the
+    Floquet tests.)"""
+    hb, _, cars, z0 = ref_results
+    _, _, om, _ = CASES[i]
+    p = cars[i].to_dict()
+    x1s, x2s = _static(p)
+    y0 = np.asarray(hb.state0[i]) + [x1s, x2s, 0.0, 0.0]
+    sol = solve_ivp(_rhs(p, om, z0[i], H), (0.0, 2 * np.pi / om),
+                    np.concatenate([y0, np.zeros(2 * (2 * H + 1))]), method="DOP853",
+                    rtol=1e-12, atol=1e-14)  # fmt: skip
+    y1 = sol.y[:4, -1]
+    scale = np.array([1, 1, 1 / om, 1 / om]) / z0[i]
+    # periodicity to 1e-9 z0: the reference's own error is ~1e-11 z0 over one period
+    assert np.max(np.abs((y1 - y0) * scale)) < 1e-9
+    q = sol.y[4:, -1].reshape(2, 2 * H + 1)
+    h = hb.harmonics
+    err = max(np.max(np.abs(h.mean[i] - q[:, 0])), np.max(np.abs(h.cos[i] - q[:, 1 : H + 1])),
+              np.max(np.abs(h.sin[i] - q[:, H + 1 :])))  # fmt: skip
+    assert err < 1e-9 * z0[i], err / z0[i]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("i", range(len(CASES)), ids=[c[0] for c in CASES])
 @pytest.mark.parametrize("which", ["harmonic-balance", "shooting"])
-def test_against_long_scipy_integration(ref_results, i, which):
-    hb, sh, refs, z0 = ref_results
+def test_against_long_scipy_integration(ref_results, long_refs, i, which):
+    hb, sh, _, z0 = ref_results
+    refs = long_refs
     r = hb if which == "harmonic-balance" else sh
     assert r.converged[i] and not r.escaped[i]
     mean, cos, sin = refs[i]
@@ -198,6 +233,7 @@ def test_linear_floquet_and_response(passenger):
             np.testing.assert_allclose(res.harmonics.mean[i], 0.0, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_closed_form_order_slopes(passenger):
     """At small z0 the closed form of order N differs from the exact solution by
     O(z0^(N+1)): regress log(error) on log(z0)."""
@@ -235,6 +271,7 @@ def test_escaping_point_is_flagged_rest_kept(passenger):
     np.testing.assert_allclose(r.max_floquet[good], alone.max_floquet, rtol=1e-13)
 
 
+@pytest.mark.slow
 def test_scalar_api_jit_vmap_matches_sweep(passenger):
     om = jnp.array([10.0, 60.0])
     f = jax.jit(jax.vmap(lambda w: periodic_steady_state(passenger, w, 0.01, harmonics=H)))

@@ -66,6 +66,7 @@ def test_linear_case_matches_frequency_response(omega):
     )
 
 
+@pytest.mark.slow
 def test_energy_conserved_without_damping():
     car = qj.QuarterCar.preset("passenger").replace(c2=0.0)
     x1s, x2s, _ = (float(v) for v in car.static_equilibrium())
@@ -96,6 +97,7 @@ def test_energy_conserved_without_damping():
     assert loose < 1e-4 and tight < 1e-2 * loose, (loose, tight)
 
 
+@pytest.mark.slow
 def test_escape_detected_and_truncated(passenger):
     sim = qj.simulate(passenger, qj.Harmonic(z0=0.2, omega=67.0), 2.0)
     assert bool(sim.escaped)
@@ -120,6 +122,7 @@ def test_tension_flagged(passenger):
     np.testing.assert_array_equal(np.asarray(sim.x1 > 0).mean(), float(sim.tension_fraction))
 
 
+@pytest.mark.slow
 def test_max_steps_is_an_error(passenger, eqx_raise):
     road = qj.Harmonic(z0=0.01, omega=30.0)
     sim = qj.simulate(passenger, road, 5.0, max_steps=50, throw=False)

@@ -227,6 +227,7 @@ def test_repeated_sweep_does_not_compile_again(tmp_path):
     assert a == (tmp_path / "1.csv").read_text()
 
 
+@pytest.mark.slow
 def test_continuation_csv_folds_and_plot(tmp_path, capsys, passenger):
     """`qcar sweep --continuation` through the wheel-hop folds (c2 = 100, z0 = 0.004; the
     car and truncation of tests/test_periodic.py's branch, so the compiled corrector is

@@ -29,6 +29,7 @@ def run_ok(tmp_path_factory):
     return rc, out, png
 
 
+@pytest.mark.slow
 def test_tune_json_contract(run_ok):
     rc, out, png = run_ok
     assert rc == 0
@@ -51,6 +52,7 @@ def test_tune_json_contract(run_ok):
     assert png.stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_tune_cli_matches_library(run_ok):
     """The CLI optimum equals the library's `tune` on the same inputs (float64)."""
     _, out, _ = run_ok
@@ -68,6 +70,7 @@ def test_tune_cli_matches_library(run_ok):
     assert p[3]["metrics"]["rms_a2_wk"] <= c <= p[2]["metrics"]["rms_a2_wk"]
 
 
+@pytest.mark.slow
 def test_tune_validation_by_simulation(run_ok):
     """The simulated metrics of the optimum agree with the frequency-domain ones
     within 4 batch-means standard errors."""
@@ -86,7 +89,10 @@ def test_tune_validation_by_simulation(run_ok):
         (["--road", "iso8608:class=C,speed=0"], "speed=0 must be positive"),
         (["--road", "iso8608:class=C,speed=-4"], "speed=-4 must be positive"),
         (["--road", "harmonic:z0=0.01,omega=3"], "needs an ISO 8608 road"),
-        (["--max-travel", "0.002"], "infeasible constraint(s): rms_travel <= 0.002"),
+        pytest.param(  # runs the optimiser before it can say so
+            ["--max-travel", "0.002"], "infeasible constraint(s): rms_travel <= 0.002",
+            marks=pytest.mark.slow,
+        ),
         (["--bounds", "k2=3e4:6e4"], "the start k2 = 20000 is outside its bounds"),
         (["--bounds", "c2=10:1"], "need finite lo < hi"),
         (["--tune", "k2,m2"], "cannot tune 'm2'"),
@@ -142,6 +148,7 @@ def test_tune_readme_case_static_sag(capsys):
     assert d["pareto_collapse"] == []
 
 
+@pytest.mark.slow
 def test_tune_warns_on_a_bound(capsys):
     """mu1 tuned with c2 runs to its default upper bound: a warning in the JSON and on
     standard error names mu1 and the bound."""

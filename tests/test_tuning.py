@@ -72,6 +72,7 @@ def test_white_noise_comfort_optimal_damping(road_d):
         assert bool(res.converged)
 
 
+@pytest.mark.slow
 def test_any_optax_transformation(road_d):
     car = QuarterCar.preset("passenger").replace(mu1=0.0)
     opt = optax.chain(optax.clip_by_global_norm(0.5), optax.sgd(0.02, momentum=0.9))
@@ -175,6 +176,7 @@ def test_implicit_sensitivities_match_reoptimisation(passenger, road_d, scales, 
         np.testing.assert_allclose(ift, fd, rtol=1e-5, atol=1e-9 * np.abs(fd).max())
 
 
+@pytest.mark.slow
 def test_pareto_front_one_vmapped_call(passenger, road_d, scales, weighted):
     """A 9-point front in one call: every point feasible and converged, comfort
     improving and road holding worsening with the comfort weight, and the w = 0.5
@@ -262,6 +264,7 @@ def road_c():
     return RoadSpectrum.iso8608("C", 20.0)
 
 
+@pytest.mark.slow
 def test_default_static_sag_limit_binds_on_the_readme_case(passenger, road_c):
     """Comfort on class C with rms_travel <= 0.02: without a sag limit k2 runs to its
     lower bound (0.74 m of sag); with the default limit the optimum sits on it,
@@ -301,6 +304,7 @@ def test_bound_warning_only_on_a_bound(passenger, road_d, weighted):
     assert "static equilibrium" in warns[0] and "would still improve" in warns[0]
 
 
+@pytest.mark.slow
 def test_readme_pareto_points_distinct_or_collapse_reported(passenger, road_c):
     """On the README case the comfort end of the front is one design (rms_travel and
     static_sag both active: a vertex). Every pair of consecutive points is either a
