@@ -299,7 +299,8 @@ class SchurTerms:
     in u; ``g`` the reduced gradient g_u - sum B D^-1 g_s; per profile log the solves
     ``XB`` (P, N) = D^-1 B^T and ``Xg`` (N,) = D^-1 g_s; ``cg_iterations`` (most over the
     logs); the `Tangent` and B^T (N, P) per log (for `shift_joint`); ``z_trace`` ~
-    sigma_z^2 trace(J_z^T J_z), summed over the logs (from the preconditioner's column)."""
+    sigma_z^2 trace(J_z^T J_z), summed over the logs (from the preconditioner's column);
+    ``r``, ``J``: the residuals and Jacobian they were formed from."""
 
     S: np.ndarray
     g: np.ndarray
@@ -309,6 +310,8 @@ class SchurTerms:
     tangents: dict
     Bt: dict
     z_trace: float = 0.0
+    r: np.ndarray | None = None
+    J: np.ndarray | None = None
 
 
 def schur_terms(prob: Problem, u, r, J, s: dict, warm: dict | None = None) -> SchurTerms:
@@ -342,7 +345,7 @@ def schur_terms(prob: Problem, u, r, J, s: dict, warm: dict | None = None) -> Sc
         g = g - M[:P, P]
     S = 0.5 * (S + S.T)
     return SchurTerms(
-        S=S, g=g, XB=XB, Xg=Xg, cg_iterations=its, tangents=tans, Bt=Bts, z_trace=trace
+        S=S, g=g, XB=XB, Xg=Xg, cg_iterations=its, tangents=tans, Bt=Bts, z_trace=trace, r=r, J=J
     )
 
 
@@ -368,10 +371,13 @@ def inverse_information(S) -> np.ndarray:
     return (V * winv) @ V.T / np.outer(d, d)
 
 
-def _joint_loss(prob: Problem, u, s: dict, zm: dict) -> tuple[float, np.ndarray]:
+def _joint_loss(prob: Problem, u, s: dict, zm: dict):
+    """(joint loss, (r, J)) at (``u``, profile z_m + sigma_z ``s``): the residuals with
+    their Jacobian (the program of the plain fit; an accepted trial point's serve the
+    next iteration)."""
     pz = with_profile(prob, {k: zm[k] + float(prob.logs[k].sigma_z) * s[k] for k in s})
-    r = np.asarray(residuals_jit(jnp.asarray(u, dtype=float), pz))
-    return float(r @ r) + sum(float(v @ v) for v in s.values()), r
+    r, J = evaluate(u, pz)
+    return float(r @ r) + sum(float(v @ v) for v in s.values()), (r, J)
 
 
 def eiv_solve(prob: Problem, u, *, steps: int = 30, callback=None, it0: int = 0, first=None):
@@ -391,9 +397,10 @@ def eiv_solve(prob: Problem, u, *, steps: int = 30, callback=None, it0: int = 0,
     u = np.asarray(u, dtype=float)
     lam, converged, it, warm, cg, moves = 0.0, False, 0, None, 0, []
     nu = n_used(prob)
+    rj = (first.r, first.J) if first is not None and first.r is not None else evaluate(u, prob)
     for it in range(1, steps + 1):
         pz = with_profile(prob, {k: zm[k] + float(prob.logs[k].sigma_z) * s[k] for k in ks})
-        r, J = evaluate(u, pz)
+        r, J = rj
         loss = float(r @ r) + sum(float(v @ v) for v in s.values())
         if it == 1 and first is not None:
             st = first
@@ -407,14 +414,14 @@ def eiv_solve(prob: Problem, u, *, steps: int = 30, callback=None, it0: int = 0,
             du = -_solve_sym(st.S + lam * np.diag(np.diag(st.S)), st.g)
             ds = {k: -(st.Xg[k] + du @ st.XB[k]) for k in ks}
             sn = {k: s[k] + ds[k] for k in ks}
-            lossn, _ = _joint_loss(prob, u + du, sn, zm)
+            lossn, rjn = _joint_loss(prob, u + du, sn, zm)
             if np.isfinite(lossn) and lossn <= loss * (1 + 1e-12):
                 accepted = True
                 break
             lam = max(10.0 * lam, 1e-4)
         if not accepted:
             break
-        u, s = u + du, sn
+        u, s, rj = u + du, sn, rjn
         lam = lam / 10.0 if lam > 1e-6 else 0.0
         if callback is not None:
             callback(it0 + it, lossn / nu)
@@ -424,7 +431,7 @@ def eiv_solve(prob: Problem, u, *, steps: int = 30, callback=None, it0: int = 0,
             break
     zeta = {k: zm[k] + float(prob.logs[k].sigma_z) * s[k] for k in ks}
     pz = with_profile(prob, zeta)
-    r, J = evaluate(u, pz)
+    r, J = rj
     if not converged:  # else the last step moved u by < STEP_TOL bounds: keep its terms
         st = schur_terms(pz, u, r, J, s, warm)
     return {

@@ -71,10 +71,26 @@ class _Solver:
     checkpoint: str | None
     fit: tuple
     logs: list
+    memo: dict | None = dataclasses.field(default=None, compare=False)
+    """Shared by fits of one problem with several estimators (`fit_estimators`): the
+    optimizer runs and stage uncertainties computed once (None: not shared)."""
 
     @property
     def is_optax(self) -> bool:
         return is_optax(self.optimizer)
+
+    def shared(self, uncertainty):
+        """``uncertainty`` (a stage uncertainty function), memoised in `memo`."""
+        if self.memo is None:
+            return uncertainty
+
+        def once(u, prob, *, z_noise=True, rj=None):
+            key = ("unc", uncertainty, id(prob), np.asarray(u).tobytes(), z_noise)
+            if key not in self.memo:  # prob kept in the value: its id is not reused
+                self.memo[key] = (prob, uncertainty(u, prob, z_noise=z_noise, rj=rj))
+            return dict(self.memo[key][1])
+
+        return once
 
     def saver(self, prob: Problem, stage: int):
         if self.checkpoint is None:
@@ -87,6 +103,15 @@ class _Solver:
         """Optimize from ``u_start``: the continuation stages from ``stage0`` (none
         when ``stage0 == len(CONTINUATION)``), then the whole logs. Returns
         (u, iterations, converged)."""
+        if self.memo is None:
+            return self.run_once(prob, u_start, it0, stage0)
+        key = ("run", id(prob), np.asarray(u_start).tobytes(), it0, stage0)
+        if key not in self.memo:  # prob kept in the value: its id is not reused
+            self.memo[key] = (prob, self.run_once(prob, u_start, it0, stage0))
+        return self.memo[key][1]
+
+    def run_once(self, prob: Problem, u_start, it0: int, stage0: int):
+        """`run` without the memo."""
         final = len(CONTINUATION)
         if self.is_optax:
             tx = default_adam(self.steps) if self.optimizer == "adam" else self.optimizer
@@ -489,7 +514,7 @@ def _run(solver: _Solver, prob, u0, ckpt, job, warnings):
     from its optimum or the bias correction; the final warnings."""
     continuation, z_noise, fis, eiv, callback = job
     eiv = eiv and z_noise and bool(profile_logs(prob))
-    unc_fn = stage_uncertainty if eiv else fit_uncertainty
+    unc_fn = solver.shared(stage_uncertainty if eiv else fit_uncertainty)
     fitted = _optimize(solver, prob, u0, ckpt, continuation, z_noise, warnings, unc_fn)
     if fis == "auto":
         prob, fitted = _auto_initial_state(solver, prob, fitted, z_noise, warnings, unc_fn)
@@ -510,4 +535,54 @@ def _run(solver: _Solver, prob, u0, ckpt, job, warnings):
     return u, prob, r, unc, conv, its, warnings, bias, profile, ESTIMATORS[0 if eiv else 1]
 
 
-__all__ = ["fit"]
+ESTIMATOR_OPTIONS = {
+    "plain": dict(estimator="plain", bias_correction=False),
+    "corrected": dict(estimator="plain", bias_correction=True),
+    "eiv": dict(estimator="eiv"),
+}
+"""The estimators of `fit_estimators`, as `fit` options."""
+
+
+def fit_estimators(
+    car: QuarterCar,
+    logs: Log | Sequence[Log],
+    estimators: Sequence[str] = tuple(ESTIMATOR_OPTIONS),
+    *,
+    fit: Sequence[str] | str = FIT_NAMES,
+    init: Mapping[str, float] | QuarterCar | None = None,
+    steps: int | None = None,
+    substeps: int | None = None,
+    continuation: bool | str = "auto",
+    fit_initial_state: bool | str = "auto",
+) -> dict[str, FitResult]:
+    """The LM fits of ``logs`` by several estimators of `ESTIMATOR_OPTIONS` (``plain``:
+    no bias correction; ``corrected``; ``eiv``), sharing their common work: every
+    estimator starts with the same least-squares fit driven by the measured z, so its
+    optimizer runs once, and each stage uncertainty is computed once. Each result equals
+    that of `fit` with the estimator's options (same computations, in the same order);
+    its ``seconds`` count its own work plus the shared work it was first to do."""
+    bad = [e for e in estimators if e not in ESTIMATOR_OPTIONS]
+    if bad:
+        raise QcarInputError(f"estimators {bad}: use {', '.join(ESTIMATOR_OPTIONS)}")
+    fis = _check_initial_state(fit_initial_state)
+    options = dict(roads=None, fit_initial_state=fis is True, fit_offsets=False)
+    options |= dict(substeps=substeps, integrator="rk4")
+    logs, prob, u0, _, warnings0 = _setup(car, logs, fit, init, False, None, False, options)
+    steps, memo, out = _check_steps(steps, "lm"), {}, {}
+    for name in estimators:
+        t_start = time.perf_counter()
+        opts = ESTIMATOR_OPTIONS[name]
+        correct = opts.get("bias_correction", True)
+        solver = _Solver("lm", steps, correct, 1e-10, 1e-13, None, None, prob.fit, logs, memo)
+        job = (continuation, True, fis, opts["estimator"] == "eiv", None)
+        u, pr, r, unc, conv, its, warnings, bias, prof, est = _run(
+            solver, prob, u0, None, job, list(warnings0)
+        )
+        seconds, names = time.perf_counter() - t_start, [lg.name for lg in logs]
+        out[name] = make_result(
+            u, pr, r, unc, conv, its, seconds, warnings, "lm", names, bias, est, prof
+        )
+    return out
+
+
+__all__ = ["fit", "fit_estimators"]
