@@ -57,6 +57,7 @@ def test_reduced_balance_is_the_full_balance(point):
     np.testing.assert_allclose(rjac(c[:n]), S, atol=1e-12 * scale)
 
 
+@pytest.mark.slow
 def test_fast_magnus_equals_magnus(point):
     p, c = point
     # same algorithm, products regrouped: rounding only (entries O(1..100))

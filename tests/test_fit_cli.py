@@ -212,6 +212,7 @@ def test_mixed_vehicles_via_cli(logs, capsys):
     assert rc == 0, err
 
 
+@pytest.mark.slow
 def test_escaping_start_via_cli(logs, capsys, passenger):
     lim = float(passenger.k1) ** 2 / (4 * float(passenger.weight))
     rc, out, err = _run(

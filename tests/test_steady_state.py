@@ -62,6 +62,7 @@ def test_closed_form_result_codes(passenger):
     assert not bool(jnp.any(r.escaped))
 
 
+@pytest.mark.slow
 def test_exact_entry_point_equals_wrapper_and_sweep(passenger):
     om = jnp.array([10.0, 67.7])
     f = jax.jit(

@@ -128,6 +128,7 @@ def test_tune_to_stdout(capsys):
     assert np.isfinite(d["optimum"]["params"]["c2"])
 
 
+@pytest.mark.slow
 def test_tune_readme_case_static_sag(capsys):
     """The README command: the default static sag limit (0.25 m) is in force and active,
     under `constraints`, and the optimum sits on no bound (no warning)."""

@@ -200,6 +200,7 @@ def test_new_values_do_not_recompile(passenger, road_d, scales, weighted, caplog
     assert not [r for r in caplog.records if "_solve" in r.getMessage()]
 
 
+@pytest.mark.slow
 def test_tune_including_mu1(passenger, road_d):
     """Tuning c2 and mu1 together: a KKT point (mu1 enters through kappa); a softer
     tire helps both comfort and road holding, so mu1 goes to its upper bound."""
