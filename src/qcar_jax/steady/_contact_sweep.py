@@ -34,12 +34,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.experimental import multihost_utils
-from jax.sharding import NamedSharding
-from jax.sharding import PartitionSpec as P
 
 from ..model._car import QuarterCar
 from ..model._equations import is_unilateral
+from ._batches import assign_rows, batched_program, call_padded
 from ._contact_shooting import start_switches
 from ._orbit import start_vector
 from ._scaled import scaled_point, state_from_vec
@@ -59,7 +57,6 @@ __all__ = [
 #: and the extrapolated last step of `contact_shoot`; measured on the passenger car at
 #: z0 = 3 cm)
 FIRST_NEWTON = 2
-_CACHE: dict = {}
 
 
 def split_contact_method(method, car: QuarterCar):
@@ -105,43 +102,10 @@ def _round_fn(sh: Shooting, H: int, H_hb: int, contact: str, lapack: bool):
     return one
 
 
-def _program(key, make, mesh):
-    axis = mesh.axis_names[0]
-    full = (key, tuple(d.id for d in mesh.devices.flat))
-    fn = _CACHE.get(full)
-    if fn is None:
-        one = jax.vmap(make())
-        fn = jax.jit(
-            jax.shard_map(one, mesh=mesh, in_specs=P(axis), out_specs=P(axis), check_vma=False)
-        )
-        _CACHE[full] = fn
-    return fn
-
-
-def _host(x) -> np.ndarray:
-    if getattr(x, "is_fully_addressable", True):
-        return np.asarray(x)
-    return np.asarray(multihost_utils.process_allgather(x, tiled=True))
-
-
 def _run(fn, mesh, args):
-    """fn over the rows of NumPy ``args`` (padded to `batch_size` with the last row),
-    sharded over ``mesh``; NumPy outputs cut to the rows given."""
-    k = args[0].shape[0]
-    size = batch_size(k, mesh.devices.size)
-    sharding = NamedSharding(mesh, P(mesh.axis_names[0]))
-    xs = []
-    for a in args:
-        a = np.asarray(a)
-        a = np.concatenate([a, np.repeat(a[-1:], size - k, axis=0)], 0)
-        xs.append(jax.make_array_from_callback(a.shape, sharding, lambda i, a=a: a[i]))
-    return jax.tree.map(lambda a: _host(a)[:k], fn(*xs))
-
-
-def _assign(a, idx, b):
-    a = np.array(a, copy=True)
-    a[idx] = b
-    return a
+    """fn over the rows of NumPy ``args`` padded to `batch_size` (`call_padded`)."""
+    size = batch_size(np.asarray(args[0]).shape[0], mesh.devices.size)
+    return call_padded(fn, mesh, args, size)
 
 
 def shoot_rows(sh: Shooting, rows, w, s, fly0, k, many, *, H, H_hb, mesh, lapack, contact):
@@ -159,14 +123,14 @@ def shoot_rows(sh: Shooting, rows, w, s, fly0, k, many, *, H, H_hb, mesh, lapack
         if pos.size == 0:
             continue
         shl = dataclasses.replace(sh, steps=sh.steps * 2**lev, max_newton=cap)
-        fn = _program(
+        fn = batched_program(
             ("round", repr(shl), H, H_hb, contact, lapack),
             lambda shl=shl: _round_fn(shl, H, H_hb, contact, lapack),
             mesh,
         )
         r, it = _run(fn, mesh, [rows[pos], w_b, s_b, fly0[pos], k[pos], many[pos]])
         used[pos] += it.it
-        out = r if out is None else jax.tree.map(lambda a, b, i=pos: _assign(a, i, b), out, r)
+        out = r if out is None else jax.tree.map(lambda a, b, i=pos: assign_rows(a, i, b), out, r)
         more = it.ok & ~it.newton & (cap < rest) & (lev == 0)  # ran out of integrations
         finer = it.newton & ~it.err_ok & (lev < sh.refine_steps)
         queue.append((pos[more], it.w_next[more], it.s_next[more], lev, rest))
@@ -185,7 +149,7 @@ def contact_starts(sh: Shooting, rows, c, *, H, mesh, contact, guess_order=1):
     ``umax`` the largest u1 - gap of the start (inf where c is not finite)."""
     H_hb = sh.hb_size(H)
     key = ("start", H_hb, sh.max_flights, guess_order, contact)
-    fn = _program(key, lambda: _start_fn(H_hb, sh.max_flights, guess_order, contact), mesh)
+    fn = batched_program(key, lambda: _start_fn(H_hb, sh.max_flights, guess_order, contact), mesh)
     return _run(fn, mesh, [rows, c])
 
 
@@ -221,4 +185,4 @@ def shoot_flights(
     keep = keep_harmonic_balance(hb_conv, umax[idx], k[idx], np.asarray(shot.converged))
     take = idx[~keep]
     shot = jax.tree.map(lambda a: a[~keep], shot)
-    return jax.tree.map(lambda a, b: _assign(a, take, b), res, shot)
+    return jax.tree.map(lambda a, b: assign_rows(a, take, b), res, shot)

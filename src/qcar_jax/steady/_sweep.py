@@ -23,12 +23,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.experimental import multihost_utils
-from jax.sharding import NamedSharding
-from jax.sharding import PartitionSpec as P
 
 from .._progress import Progress
 from ..model._car import PARAM_NAMES, QuarterCar
+from ._batches import assign_rows, batched_program, call_padded
 from ._contact_sweep import shoot_flights, split_contact_method
 from ._harmonic_balance import HarmonicBalance, resize_vec
 from ._orbit import AbstractPeriodicMethod, start_vector
@@ -38,7 +36,6 @@ from ._result import SteadyState
 __all__ = ["exact_sweep", "sweep_mesh"]
 
 _AXIS = "batch"
-_CACHE: dict = {}
 
 
 def sweep_mesh(devices=None) -> jax.sharding.Mesh:
@@ -89,22 +86,10 @@ def _compiled(
     method, H: int, H_hb: int, guess_order: int, mesh, contact: str = "bilateral", level=None
 ):
     lapack = _uses_lapack(mesh)
-    devs = tuple(d.id for d in mesh.devices.flat)
-    key = (repr(method), H, H_hb, guess_order, devs, contact, level)
-    fn = _CACHE.get(key)
-    if fn is None:
-        one = jax.vmap(_point_fn(method, H, H_hb, guess_order, lapack, contact, level))
-        fn = jax.jit(
-            jax.shard_map(one, mesh=mesh, in_specs=P(_AXIS), out_specs=P(_AXIS), check_vma=False)
-        )
-        _CACHE[key] = fn
-    return fn
-
-
-def _to_host(x) -> np.ndarray:
-    if getattr(x, "is_fully_addressable", True):
-        return np.asarray(x)
-    return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+    key = ("sweep", repr(method), H, H_hb, guess_order, contact, level)
+    return batched_program(
+        key, lambda: _point_fn(method, H, H_hb, guess_order, lapack, contact, level), mesh
+    )
 
 
 def _chunk_size(n: int, chunk_size: int, nd: int) -> int:
@@ -174,7 +159,6 @@ def _run_chunks(X: np.ndarray, fn, chunk: int, esc, shoot, progress) -> SteadySt
     """The rows X (n, 9) in fixed-size chunks through ``fn``, each chunk finished on the
     host (`_finish_chunk`, `_host_floquet`), with the progress bar; concatenated."""
     n, mesh = X.shape[0], esc[3]
-    sharding = NamedSharding(mesh, P(_AXIS))
     n_chunks = max(1, math.ceil(n / chunk))
     if isinstance(progress, Progress):
         bar, own = progress, False
@@ -188,11 +172,8 @@ def _run_chunks(X: np.ndarray, fn, chunk: int, esc, shoot, progress) -> SteadySt
         for i in range(n_chunks):
             blk = X[i * chunk : (i + 1) * chunk]
             m = blk.shape[0]
-            if m < chunk:  # pad with the last point (converges like it; discarded)
-                blk = np.concatenate([blk, np.repeat(blk[-1:], chunk - m, axis=0)], 0)
-            xs = jax.make_array_from_callback(blk.shape, sharding, lambda idx, b=blk: b[idx])
-            out = jax.tree.map(lambda a, m=m: _to_host(a)[:m], fn(xs))
-            out = _finish_chunk(esc, shoot, blk[:m], out)
+            out = call_padded(fn, mesh, [blk], chunk)
+            out = _finish_chunk(esc, shoot, blk, out)
             if not _uses_lapack(mesh):
                 out = _host_floquet(out)
             parts.append(out)
@@ -232,26 +213,17 @@ def _escalate(esc, rows: np.ndarray, res: SteadyState, c: np.ndarray, more: np.n
         return res
     levels = method.levels(H)
     idx, cur = np.flatnonzero(more), c[more]
-    sharding = NamedSharding(mesh, P(_AXIS))
     for H_from, H_to in zip(levels[:-1], levels[1:], strict=True):
         if idx.size == 0:
             break
         k = idx.size
         size = _chunk_size(k, 1 << 30, mesh.devices.size)
         cg = np.asarray(jax.vmap(lambda v, a=H_from, b=H_to: resize_vec(v, a, b))(cur))
-        sub = [np.concatenate([a, np.repeat(a[-1:], size - k, axis=0)], 0) for a in (rows[idx], cg)]
-        args = [jax.make_array_from_callback(a.shape, sharding, lambda i, a=a: a[i]) for a in sub]
         fn = _compiled(method, H, levels[0], guess_order, mesh, contact, level=H_to)
-        r2, c2, m2 = jax.tree.map(lambda a, k=k: _to_host(a)[:k], fn(*args))
-        res = jax.tree.map(lambda a, b, i=idx: _assign(a, i, b), res, r2)
+        r2, c2, m2 = call_padded(fn, mesh, [rows[idx], cg], size)
+        res = jax.tree.map(lambda a, b, i=idx: assign_rows(a, i, b), res, r2)
         idx, cur = idx[m2], c2[m2]
     return res
-
-
-def _assign(a, idx, b):
-    a = np.array(a, copy=True)
-    a[idx] = b
-    return a
 
 
 def _host_floquet(r: SteadyState) -> SteadyState:

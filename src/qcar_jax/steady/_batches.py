@@ -1,0 +1,63 @@
+"""Batched, sharded programs of the sweeps, and the host side of their calls.
+
+`exact_sweep` (`._sweep`) and its unilateral-contact shooting (`._contact_sweep`) both run
+one per-point function vmapped over fixed-size batches of rows, sharded over a 1-D device
+mesh, and move the results to the host as NumPy arrays; this module holds that once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Hashable, Sequence
+
+import jax
+import numpy as np
+from jax.experimental import multihost_utils
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
+
+__all__ = ["assign_rows", "batched_program", "call_padded", "to_host"]
+
+_CACHE: dict = {}
+
+
+def batched_program(key: Hashable, make: Callable[[], Callable], mesh: jax.sharding.Mesh):
+    """``jit(shard_map(vmap(make())))`` over the mesh's one axis, built once per (``key``,
+    devices) and cached for the process (``make`` is called only on a miss)."""
+    axis = mesh.axis_names[0]
+    full = (key, tuple(d.id for d in mesh.devices.flat))
+    fn = _CACHE.get(full)
+    if fn is None:
+        one = jax.vmap(make())
+        fn = jax.jit(
+            jax.shard_map(one, mesh=mesh, in_specs=P(axis), out_specs=P(axis), check_vma=False)
+        )
+        _CACHE[full] = fn
+    return fn
+
+
+def to_host(x) -> np.ndarray:
+    """A (possibly multi-process) array as one NumPy array on every process."""
+    if getattr(x, "is_fully_addressable", True):
+        return np.asarray(x)
+    return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+
+
+def call_padded(fn, mesh: jax.sharding.Mesh, args: Sequence, size: int):
+    """``fn`` on NumPy ``args`` (k rows each) padded to ``size`` rows with the last row
+    (which converges like it; discarded), sharded over ``mesh``; NumPy outputs cut to the
+    k rows given."""
+    k = np.asarray(args[0]).shape[0]
+    sharding = NamedSharding(mesh, P(mesh.axis_names[0]))
+    xs = []
+    for a in args:
+        a = np.asarray(a)
+        a = np.concatenate([a, np.repeat(a[-1:], size - k, axis=0)], 0)
+        xs.append(jax.make_array_from_callback(a.shape, sharding, lambda i, a=a: a[i]))
+    return jax.tree.map(lambda a: to_host(a)[:k], fn(*xs))
+
+
+def assign_rows(a, idx, b) -> np.ndarray:
+    """A copy of ``a`` with rows ``idx`` replaced by ``b``."""
+    a = np.array(a, copy=True)
+    a[idx] = b
+    return a
