@@ -127,7 +127,7 @@ def liftoff_dict(
     simulation had x1 > 0 (``simulated``, with its batch-means ``simulated_stderr``; None
     without a simulation) and the ``contact`` model it ran with (``"unilateral"``: the
     airborne fraction; ``"bilateral"``, the fallback: the tension fraction, which is
-    ~10 % below the airborne fraction on a class D road, docs/tuning.md)."""
+    ~9 % below the airborne fraction on a class D road, docs/tuning.md)."""
     sim = None if validated is None else validated["tension_fraction"]
     se = None if validated_stderr is None else validated_stderr["tension_fraction"]
     return {

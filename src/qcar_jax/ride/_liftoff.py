@@ -63,6 +63,7 @@ from ..model._car import QuarterCar
 from ..model._equations import require_equilibrium
 from ..model._linear import frequency_responses
 from ..model._roads import RoadSpectrum
+from ._metrics import edgeworth_level
 from ._spectral import ResponseStatistics, log_nodes, response_statistics
 
 #: the tau grid spans this many ballistic flight times 2 E[eta] m1 / W
@@ -93,13 +94,12 @@ class FlightStatistics(eqx.Module):
 
 
 def _edgeworth_level(st: ResponseStatistics, nonlinear: bool):
-    """(w, w', sigma) of the translation model: P(xi1 > u) = Phi_c(w), w' = dw/dv."""
+    """(w, w', sigma) of the translation model: P(xi1 > u) = Phi_c(w), w' = dw/dv
+    (`edgeworth_level` of the elongation; Gaussian about 0 without ``nonlinear``)."""
     sig = jnp.sqrt(st.var_x1)
     if not nonlinear:
         return st.threshold / sig, jnp.ones_like(sig), sig
-    v = (st.threshold - st.mean_x1) / sig
-    gam = st.cum3_x1 / sig**3
-    return v - gam * (v**2 - 1.0) / 6.0, 1.0 - gam * v / 3.0, sig
+    return *edgeworth_level(st.threshold, sig, st.mean_x1, st.cum3_x1), sig
 
 
 def wheel_impulse_response(car: QuarterCar, tau):

@@ -84,12 +84,19 @@ class Metrics(eqx.Module):
         return getattr(self, name)
 
 
-def tension_probability(threshold, sigma, mean=0.0, cum3=0.0):
-    """P(X > threshold) for X with mean, std ``sigma`` and third cumulant ``cum3``:
-    first-order Edgeworth tail Phi_c(u - gamma (u^2-1)/6), u = (threshold - mean)/sigma."""
+def edgeworth_level(threshold, sigma, mean=0.0, cum3=0.0):
+    """(w, dw/du) of the first-order Edgeworth tail P(X > threshold) = Phi_c(w) for X with
+    mean, std ``sigma`` and third cumulant ``cum3``: w = u - gamma (u^2-1)/6,
+    u = (threshold - mean)/sigma, gamma = cum3 / sigma^3."""
     u = (threshold - mean) / sigma
     gamma = cum3 / sigma**3
-    return ndtr(-(u - gamma * (u**2 - 1.0) / 6.0))
+    return u - gamma * (u**2 - 1.0) / 6.0, 1.0 - gamma * u / 3.0
+
+
+def tension_probability(threshold, sigma, mean=0.0, cum3=0.0):
+    """P(X > threshold) for X with mean, std ``sigma`` and third cumulant ``cum3``:
+    first-order Edgeworth tail Phi_c(w) (`edgeworth_level`)."""
+    return ndtr(-edgeworth_level(threshold, sigma, mean, cum3)[0])
 
 
 #: the variables `liftoff_probability` can take the tail in
