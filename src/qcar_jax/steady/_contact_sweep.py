@@ -48,6 +48,7 @@ __all__ = [
     "batch_size",
     "contact_starts",
     "shoot_flights",
+    "shoot_flying",
     "shoot_rows",
     "single_mesh",
     "split_contact_method",
@@ -153,20 +154,16 @@ def contact_starts(sh: Shooting, rows, c, *, H, mesh, contact, guess_order=1):
     return _run(fn, mesh, [rows, c])
 
 
-def shoot_flights(
-    sh: Shooting, rows, res, c, more, *, H, mesh, lapack, contact, guess_order, escalate
-):
-    """One chunk of a unilateral `exact_sweep` after its harmonic-balance program (``res``,
-    coefficients ``c``, ``more``: the tail asks for more harmonics): the points that stay
-    clear of lift-off are escalated (``escalate(res, c, more)``, the bilateral sweep's),
-    the flying ones shot (`shoot_rows`). Returns the chunk's `SteadyState` (NumPy)."""
-    start = contact_starts(sh, rows, c, H=H, mesh=mesh, contact=contact, guess_order=guess_order)
+def shoot_flying(sh: Shooting, rows, start, hb_converged, *, H, mesh, lapack, contact):
+    """Shoot the points of ``rows`` whose start (`contact_starts`) comes within
+    `FLY_MARGIN` (z0) of lift-off, or whose HB failed (`shoot_rows`), and keep HB where its
+    converged result needs no shooting (`keep_harmonic_balance`; ``hb_converged`` per row):
+    (indices of the rows whose shooting result replaces HB, the `SteadyState` of those in
+    that order), or (no indices, None) when no point flies."""
     w, s, fly0, k, many, umax = start
-    fly = ~(umax < -FLY_MARGIN)
-    res = escalate(res, c, more & ~fly)
-    idx = np.flatnonzero(fly)
+    idx = np.flatnonzero(~(umax < -FLY_MARGIN))
     if idx.size == 0:
-        return res
+        return idx, None
     shot = shoot_rows(
         sh,
         rows[idx],
@@ -181,8 +178,23 @@ def shoot_flights(
         lapack=lapack,
         contact=contact,
     )
-    hb_conv = np.asarray(res.converged)[idx]
-    keep = keep_harmonic_balance(hb_conv, umax[idx], k[idx], np.asarray(shot.converged))
-    take = idx[~keep]
-    shot = jax.tree.map(lambda a: a[~keep], shot)
+    keep = keep_harmonic_balance(hb_converged[idx], umax[idx], k[idx], np.asarray(shot.converged))
+    return idx[~keep], jax.tree.map(lambda a: a[~keep], shot)
+
+
+def shoot_flights(
+    sh: Shooting, rows, res, c, more, *, H, mesh, lapack, contact, guess_order, escalate
+):
+    """One chunk of a unilateral `exact_sweep` after its harmonic-balance program (``res``,
+    coefficients ``c``, ``more``: the tail asks for more harmonics): the points that stay
+    clear of lift-off are escalated (``escalate(res, c, more)``, the bilateral sweep's),
+    the flying ones shot (`shoot_flying`). Returns the chunk's `SteadyState` (NumPy)."""
+    start = contact_starts(sh, rows, c, H=H, mesh=mesh, contact=contact, guess_order=guess_order)
+    fly = ~(start[5] < -FLY_MARGIN)
+    res = escalate(res, c, more & ~fly)
+    take, shot = shoot_flying(
+        sh, rows, start, np.asarray(res.converged), H=H, mesh=mesh, lapack=lapack, contact=contact
+    )
+    if shot is None:
+        return res
     return jax.tree.map(lambda a, b: assign_rows(a, take, b), res, shot)

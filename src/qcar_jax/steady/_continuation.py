@@ -31,7 +31,8 @@ import numpy as np
 from .._errors import QcarInputError
 from ..model._car import PARAM_NAMES, QuarterCar
 from ..model._equations import is_unilateral
-from ._contact_sweep import contact_starts, shoot_rows, single_mesh
+from ._batches import assign_rows
+from ._contact_sweep import contact_starts, shoot_flying, single_mesh
 from ._harmonic_balance import (
     HarmonicBalance,
     hb_solve,
@@ -43,7 +44,7 @@ from ._harmonics import Harmonics, pad_harmonics
 from ._magnus import monodromy
 from ._orbit import start_vector
 from ._scaled import from_vec, scaled_point
-from ._shooting import FLY_MARGIN, Shooting, keep_harmonic_balance
+from ._shooting import Shooting
 
 __all__ = ["Branch", "continuation", "sweep_up_down"]
 
@@ -377,36 +378,30 @@ def continuation(
     )
     br = _branch(car, z0, pts, H, method)
     if is_unilateral(car):
-        br = _polish(car, z0, br, pts, shooting or Shooting(hb=method), H, levels[0])
+        br = _polish(car, z0, br, pts, shooting or Shooting(hb=method), H)
     return br
 
 
-def _polish(car, z0: float, br: Branch, pts, sh: Shooting, H: int, Hs: int) -> Branch:
+def _polish(car, z0: float, br: Branch, pts, sh: Shooting, H: int) -> Branch:
     """Shoot the branch points whose HB orbit comes near lift-off (see `Branch`)."""
+    Hs = sh.hb_size(H)
     cs = np.stack([np.asarray(resize_vec(jnp.asarray(p[0][:-1]), p[1], Hs)) for p in pts])
     par = [float(getattr(car, k)) for k in PARAM_NAMES]
     rows = np.array([[*par, w, z0] for w in br.omega])
-    mesh = single_mesh()
-    kw = dict(H=H, mesh=mesh, contact=car.contact)
-    w, s, fly0, k, many, umax = contact_starts(sh, rows, cs, **kw)
-    idx = np.flatnonzero(~(umax < -FLY_MARGIN))
+    kw = dict(H=H, mesh=single_mesh(), contact=car.contact)
+    start = contact_starts(sh, rows, cs, **kw)
+    use, r = shoot_flying(sh, rows, start, br.converged, lapack=True, **kw)
     shot = np.zeros(len(pts), dtype=bool)
     air = np.zeros(len(pts))
-    if idx.size == 0:
+    if r is None:
         return eqx.tree_at(
             lambda b: (b.airborne_fraction, b.shot), br, (air, shot), is_leaf=lambda x: x is None
         )
-    r = shoot_rows(
-        sh, rows[idx], w[idx], s[idx], fly0[idx], k[idx], many[idx], H_hb=Hs, lapack=True, **kw
-    )
-    keep = keep_harmonic_balance(br.converged[idx], umax[idx], k[idx], np.asarray(r.converged))
-    use = idx[~keep]
     shot[use] = True
-    sel = ~keep
-    air[use] = np.nan_to_num(np.asarray(r.airborne_fraction)[sel])
-    harm = jax.tree.map(lambda a, b: _put(a, use, b[sel]), br.harmonics, r.harmonics)
-    conv = _put(br.converged, use, np.asarray(r.converged)[sel])
-    maxf = _put(br.max_floquet, use, np.asarray(r.max_floquet)[sel])
+    air[use] = np.nan_to_num(np.asarray(r.airborne_fraction))
+    harm = jax.tree.map(lambda a, b: assign_rows(a, use, b), br.harmonics, r.harmonics)
+    conv = assign_rows(br.converged, use, np.asarray(r.converged))
+    maxf = assign_rows(br.max_floquet, use, np.asarray(r.max_floquet))
     stable = conv & (np.nan_to_num(maxf, nan=np.inf) < 1.0)
     return eqx.tree_at(
         lambda b: (b.harmonics, b.converged, b.max_floquet, b.stable, b.airborne_fraction, b.shot),
@@ -414,9 +409,3 @@ def _polish(car, z0: float, br: Branch, pts, sh: Shooting, H: int, Hs: int) -> B
         (harm, conv, maxf, stable, air, shot),
         is_leaf=lambda x: x is None,
     )
-
-
-def _put(a, idx, b):
-    a = np.array(a, copy=True)
-    a[idx] = b
-    return a
