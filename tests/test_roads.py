@@ -37,7 +37,7 @@ def test_roads_follow_the_abstract_final_pattern():
     with pytest.raises(TypeError, match="abstract"):
         qj.Road()
     assert qj.Road is qj.AbstractRoad
-    concrete = {qj.Harmonic, qj.Bump, qj.Chirp, qj.ISO8608, qj.Sampled}
+    concrete = {qj.Harmonic, qj.Bump, qj.Chirp, qj.ISO8608, qj.Sampled, qj.SineTable}
     assert set(qj.AbstractRoad.__subclasses__()) == concrete
     for cls in concrete:
         assert not cls.__abstractmethods__ and getattr(cls, "__final__", False)
@@ -45,6 +45,45 @@ def test_roads_follow_the_abstract_final_pattern():
     for road in ROADS.values():
         assert isinstance(road, qj.Road)
         assert float(road.z(0.37)) == float(road(jnp.asarray(0.37))[0])
+
+
+def test_sine_table_against_the_sum():
+    """`ISO8608.for_span` (the form `simulate` integrates): z, z', z'' of the table against
+    the direct sum of the 1000 sinusoids of a class D road at 20 m/s, at 4000 random times
+    in a 20 s span and at knots, as fractions of each channel's largest value: measured
+    z 7e-14 (rounding), z' 3.5e-11, z'' 5e-9 (docs of `_sine_table`), so the bounds 1e-12,
+    2e-10, 3e-8 leave a margin of 6-14; at the knots the table is the sum itself (a matrix
+    product of exact phasors) up to the rounding of the phases w t + phi, ~7000 rad x 1.1e-16
+    at 20 s: 2e-12."""
+    road = qj.ISO8608.make("D", 20.0, 5)
+    table = road.for_span(0.0, 20.0)
+    assert isinstance(table, qj.SineTable) and float(table.h) == pytest.approx(
+        0.07 / (2 * np.pi * float(road.n[-1]) * 20.0), rel=1e-12
+    )
+    ts = jnp.asarray(np.random.default_rng(0).uniform(0.0, 20.0, 4000))
+    knots = float(table.h) * jnp.arange(0, table.values.shape[1], 389)
+    for t, tols in ((ts, (1e-12, 2e-10, 3e-8)), (knots, (2e-12,) * 3)):
+        ref = jax.vmap(road)(t)
+        got = jax.vmap(table)(t)
+        for r, g, tol in zip(ref, got, tols, strict=True):
+            scale = float(jnp.max(jnp.abs(r)))
+            assert float(jnp.max(jnp.abs(g - r))) < tol * scale
+    # traced road numbers (jit in the road): the road itself, so derivatives stay exact
+    assert jax.jit(lambda r: r.for_span(0.0, 1.0).n.shape[0])(road) == 1000
+
+
+def test_simulate_on_tabulated_road_equals_direct_sum():
+    """`simulate` tabulates an ISO 8608 road (`Road.for_span`); under jit in the road it
+    integrates the direct sum instead. At rtol 1e-10 the two histories agree to 1e-10 m
+    in x1 (measured 5e-12 on 20 s of class D, the table's error ~1e-12 m times the
+    tire's gain), i.e. the table changes nothing above the solver's tolerance."""
+    car = qj.QuarterCar.preset("passenger")
+    road = qj.ISO8608.make("D", 20.0, 2, components=200)
+    kw = dict(dt=2e-3, rtol=1e-10, atol=1e-13, max_steps=2**18)
+    fast = qj.simulate(car, road, 3.0, **kw)
+    direct = jax.jit(lambda r: qj.simulate(car, r, 3.0, **kw))(road)
+    assert float(jnp.max(jnp.abs(fast.x1 - direct.x1))) < 1e-10
+    assert float(jnp.max(jnp.abs(fast.z - direct.z))) < 1e-11
 
 
 def test_chirp_instantaneous_frequency():

@@ -58,6 +58,7 @@ _EXPORTS = {
         "Road",
         "RoadSpectrum",
         "Sampled",
+        "SineTable",
         "iso8608_gd0",
         "parse_road",
     ),

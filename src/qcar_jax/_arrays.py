@@ -20,3 +20,9 @@ def as_float_array(x) -> jax.Array:
     Use as ``eqx.field(converter=as_float_array)`` and at public boundaries.
     """
     return jnp.asarray(x, dtype=float)
+
+
+def is_concrete(tree) -> bool:
+    """No leaf of ``tree`` is a JAX tracer: its numbers can be read on the host (outside
+    jit, vmap and grad in them)."""
+    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))

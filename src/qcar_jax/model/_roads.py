@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._arrays import as_float_array
+from .._arrays import as_float_array, is_concrete
 from .._errors import QcarInputError
 from .._io import read_table
 from ._iso8608 import (
@@ -40,6 +40,7 @@ from ._iso8608 import (
     sub_band_lines,
     white_velocity_intensity,
 )
+from ._sine_table import STEP_FACTOR, quintic_hermite, tabulate_sines
 from ._spline import evaluate, natural_spline_second_derivatives
 
 
@@ -77,6 +78,12 @@ class AbstractRoad(eqx.Module):
         adaptive integrator ends a step on each, so it can never step over a short event
         from rest. Empty for smooth inputs."""
         return ()
+
+    def for_span(self, t0: float, t1: float) -> AbstractRoad:
+        """The same input, in the form fastest to evaluate many times on [t0, t1] [s]
+        (`simulate` calls it): the road itself, except for a sum of sinusoids
+        (`ISO8608`), which is tabulated (`SineTable`: z to rounding, z' to ~4e-11 of max |z'|)."""
+        return self
 
 
 Road = AbstractRoad
@@ -211,6 +218,44 @@ class ISO8608(AbstractRoad):
         c, s = jnp.cos(arg), jnp.sin(arg)
         a = self.amplitude
         return jnp.sum(a * c), -jnp.sum(a * w * s), -jnp.sum(a * w**2 * c)
+
+    def duration(self):
+        return None
+
+    def for_span(self, t0: float, t1: float) -> AbstractRoad:
+        """`SineTable` of this realisation on [t0, t1] [s] (a lookup and a degree-5
+        polynomial per evaluation instead of 2 x ``components`` trigonometric calls);
+        the road itself where its numbers are traced (under jit, vmap or grad in the
+        road), so that derivatives in the road stay exact."""
+        if not is_concrete(self):
+            return self
+        w = 2 * np.pi * np.asarray(self.n) * float(self.speed)
+        return SineTable.of(self.amplitude, w, self.phase, float(t0), float(t1))
+
+
+@final
+class SineTable(AbstractRoad):
+    """A sum of sinusoids sum_i a_i cos(w_i t + phi_i) tabulated on [t0, t0 + (n-1) h]:
+    z, z', z'' at the knots exact to rounding, quintic Hermite between them (`_sine_table`:
+    knot spacing h = 0.07 / max w_i; z to rounding, z' to ~4e-11 and z'' to ~5e-9 of their
+    largest values). Outside the span
+    the end intervals' polynomials are extrapolated (inaccurate: keep t inside). Built by
+    `ISO8608.for_span`, which `simulate` calls."""
+
+    t0: jnp.ndarray = eqx.field(converter=as_float_array)
+    h: jnp.ndarray = eqx.field(converter=as_float_array)
+    values: jnp.ndarray = eqx.field(converter=as_float_array)  # (3, n): z, z', z''
+
+    @classmethod
+    def of(cls, amplitude, omega, phase, t0: float, t1: float) -> SineTable:
+        """The table of sum_i a_i cos(w_i t + phi_i) over [t0, t1] [s]."""
+        w_max = float(np.max(np.abs(np.asarray(omega))))
+        h = STEP_FACTOR / max(w_max, 1e-300)
+        n = max(2, int(np.ceil((t1 - t0) / h)) + 1)
+        return cls(t0=t0, h=h, values=tabulate_sines(amplitude, omega, phase, t0, h, n))
+
+    def __call__(self, t):
+        return quintic_hermite(self.values, self.t0, self.h, as_float_array(t))
 
     def duration(self):
         return None

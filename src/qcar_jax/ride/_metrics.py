@@ -151,6 +151,7 @@ def metrics_from_statistics(st: ResponseStatistics) -> Metrics:
     )
 
 
+@eqx.filter_jit
 def road_metrics(
     car: QuarterCar,
     spectrum: RoadSpectrum,
@@ -166,7 +167,9 @@ def road_metrics(
     ``method="band"``: the ISO band by quadrature; ``"white"``: unbounded white
     road velocity, exact (Lyapunov). ``nonlinear``: second-order (mu1) mean shift
     and skewness in the tension fraction. ``wk=False`` skips the Wk-weighted
-    acceleration (NaN). Pure, jit/vmap/grad-able in ``car`` and ``spectrum``.
+    acceleration (NaN). Pure, jit/vmap/grad-able in ``car`` and ``spectrum``; jitted
+    (one compiled program per set of options: an eager call would compile each of its
+    ~160 operations on its own, ~5 s).
     """
     return metrics_from_statistics(
         response_statistics(

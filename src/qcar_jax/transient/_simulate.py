@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from .._arrays import is_concrete
 from .._checks import check, warn_if_float32
 from .._errors import QcarInputError
 from ..model._car import QuarterCar
@@ -196,6 +197,8 @@ def simulate(
         n = int(np.floor((t1f - t0f) / dt + 1e-9)) + 1
         ts = t0f + dt * np.arange(n)
     ts = jnp.asarray(ts, dtype=float)
+    if is_concrete((t0, t1)):  # a sum of sinusoids becomes a table (`Road.for_span`)
+        road = road.for_span(float(t0), float(t1))
     opts = _SolveOptions(
         solver=solver or diffrax.Tsit5(),
         controller=_controller(road, rtol, atol),
