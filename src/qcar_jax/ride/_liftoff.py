@@ -44,8 +44,9 @@ The same formula with (a, b) gives the bilateral excursion, whose exact mean is
 P(xi1 > u)/nu (`FlightStatistics.excursion_ratio` compares them).
 
 Checked against simulation (docs/tuning.md): the mean flight within the simulation's
-standard error, the lift-off rate a few per cent high (a flight swallows the bilateral
-re-crossings that follow closely, which Rice's formula counts).
+standard error, the lift-off rate 3-6 % high: after the first touchdown the unilateral
+contact phases are not the bilateral process (upcrossings swallowed by a flight account for
+only ~0.4 % of it, by Rice's second-order product density).
 
 Grids: R, R' by Gauss-Legendre in ln f on the band (``nodes``); tau on ``tau_nodes``
 uniform steps up to 4 ballistic flight times 2 E[eta] m1/W; h_w in closed form
