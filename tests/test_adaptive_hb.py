@@ -104,7 +104,8 @@ def test_presolve_start_gives_the_same_orbit(passenger):
     Newton start: the converged 8-harmonic orbit from a 4-harmonic presolve equals the one
     from the linear start to 1e-12 z0 (both converge to the Newton tolerance 1e-12 on the
     same balance), with the same flags, over both resonances, and the presolved start
-    leaves at most 2 Newton steps (from 3 to 6)."""
+    leaves at most 2 Newton steps and fewer in all than the linear start (2-3 each with
+    the quadratic stop of `hb_newton`)."""
     om = jnp.linspace(3.0, 140.0, 8)
     plain = HarmonicBalance(harmonics=8, max_harmonics=8)
     pre = HarmonicBalance(harmonics=8, max_harmonics=8, presolve=4)
@@ -123,4 +124,5 @@ def test_presolve_start_gives_the_same_orbit(passenger):
     assert np.all(np.asarray(ra.converged)) and np.all(np.asarray(rb.converged))
     np.testing.assert_allclose(np.asarray(cb), np.asarray(ca), rtol=0, atol=1e-12)
     np.testing.assert_array_equal(np.asarray(rb.stability.stable), np.asarray(ra.stability.stable))
-    assert np.max(np.asarray(rb.stats.iterations)) <= 2 < np.min(np.asarray(ra.stats.iterations))
+    it_a, it_b = np.asarray(ra.stats.iterations), np.asarray(rb.stats.iterations)
+    assert np.max(it_b) <= 2 and np.sum(it_b) < np.sum(it_a), (it_a, it_b)
