@@ -1,12 +1,16 @@
 """Benchmark: suspension tuning and Pareto fronts (wall time including compilation).
 
 Targets (issue 5): one tuning run < 20 s on 2 CPU cores including compile; a
-50-point Pareto front < 60 s. Each configuration is timed cold (first call in
-this process: trace + compile + run) and warm (a second call with new values,
-no recompilation). Baseline for the ratios: one warm evaluation of the metrics
-and their gradient, i.e. the cost of a single optimisation step.
+50-point Pareto front < 60 s; (issue 12) the tension-limited tune <= 6 s cold. Each
+configuration is timed cold (first call in this process: trace + compile + run) and
+warm (a second call with new values, no recompilation). Baseline for the ratios: one
+warm evaluation of the metrics and their gradient, i.e. the cost of a single
+optimisation step. The cold time is mostly XLA compiling the solve, whose program
+holds three evaluation sites of the metrics (docs/tuning.md, "Tuning").
 
-Run: python experiments/bench_tune.py   (last line: JSON of headline figures)
+Run: python experiments/bench_tune.py [--liftoff]   (last line: JSON of headline
+figures; ``--liftoff`` adds comfort tuning with max_liftoff_probability = 0.03 on ISO D
+at 20 m/s, about a minute cold)
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import sys
 import time
 
 import jax
@@ -66,6 +71,16 @@ def main() -> None:
     )
     rows.append(("tune + tension limit (skew)", t_cold_t, t_warm_t, bool(rt.converged)))
 
+    liftoff = "--liftoff" in sys.argv[1:]
+    if liftoff:
+        t_cold_l, rl = timed(
+            lambda: tune(car, sp_d, objective="comfort", max_liftoff_probability=0.03)
+        )
+        t_warm_l, _ = timed(
+            lambda: tune(car, sp_d, objective="weighted:0.9", max_liftoff_probability=0.03)
+        )
+        rows.append(("tune + lift-off limit", t_cold_l, t_warm_l, bool(rl.converged)))
+
     w = np.linspace(0.0, 1.0, 50)
     t_cold_p, P = timed(lambda: pareto_front(car, sp, w, max_travel=0.012))
     t_warm_p, _ = timed(lambda: pareto_front(car.replace(m2=320.0), sp, w, max_travel=0.012))
@@ -88,11 +103,19 @@ def main() -> None:
         print(f"{name:<32}{c:>10.2f}{wm:>10.3f}{wm / t_step:>12.0f}  {ok}")
     print(
         f"targets: tune < 20 s cold ({'met' if t_cold < 20 else 'MISSED'}), "
-        f"50-point Pareto < 60 s cold ({'met' if t_cold_p < 60 else 'MISSED'})"
+        f"50-point Pareto < 60 s cold ({'met' if t_cold_p < 60 else 'MISSED'}), "
+        f"tension-limited tune <= 6 s cold ({'met' if t_cold_t <= 6 else 'MISSED'})"
     )
+    extra = {}
+    if liftoff:
+        extra = {
+            "tune_liftoff_cold_s": round(t_cold_l, 3),
+            "tune_liftoff_warm_s": round(t_warm_l, 3),
+        }
     print(
         json.dumps(
             {
+                **extra,
                 "tune_cold_s": round(t_cold, 3),
                 "tune_warm_s": round(t_warm, 4),
                 "tune_tension_cold_s": round(t_cold_t, 3),

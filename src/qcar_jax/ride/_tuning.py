@@ -31,16 +31,24 @@ for the metrics and the static sag, (u - u_hi)/span and (u_lo - u)/span for the 
    constraints: ``outer`` multiplier updates lambda <- max(0, lambda + rho g),
    each after ``inner`` steps of any `optax.GradientTransformation` (default
    Adam, lr 0.05) on L = J + sum(max(0, lambda + rho g)^2 - lambda^2) / (2 rho),
-   each step projected onto the bounds (a box in u). One jitted `lax.scan`.
+   each step projected onto the bounds (a box in u). One `lax.scan` of
+   outer * inner + 1 steps, each one evaluation of (J, g) with its pullback (the
+   gradient of L is one reverse pass).
 2. Newton polish of the KKT system on the active set the AL found (lambda_i +
    rho g_i > 0 for metric constraints; a bound is active where the iterate sits on
    it and the projected gradient points outward), updated over a few primal-dual
    active-set rounds (a Newton path that crosses a constraint steps back to the first
    one crossed and activates it): F(u, lambda) = [grad J +
    sum_a lambda_a grad g_a; g_a (active); lambda_i (inactive)] = 0, to rounding,
-   so active constraints hold exactly.
-   The polished point is kept only if it is feasible, has lambda >= 0 and a small
-   residual; otherwise the AL point is returned (``converged`` False).
+   so active constraints hold exactly. F is exact (first derivatives); its Jacobian
+   takes the Hessian of the Lagrangian by central differences of that exact gradient
+   (one vmapped evaluation at u and u +- h_j e_j per Newton iteration, `kkt_system`),
+   the other blocks exactly: XLA compiles each call site of the metrics separately, and
+   forward-over-reverse second derivatives of the skewness and lift-off integrals were
+   the largest site. The whole solve has three evaluation sites (AL, Newton, final
+   metrics). The polished point is kept only if it is feasible, has lambda >= 0, a small
+   residual and an objective no worse than the AL point's (or its Lagrangian's, where
+   that point is infeasible); otherwise the AL point is returned (``converged`` False).
 3. Sensitivities of the optimum to the vehicle parameters theta (the ones not
    tuned) by the implicit function theorem on F(u*, lambda*; theta) = 0:
    d(u*, lambda*)/d theta = -(dF/d(u, lambda))^-1 dF/d theta (`sensitivities`).
@@ -264,53 +272,77 @@ def _kkt(problem, z, w, active, theta=None):
     return jnp.concatenate([gl, jnp.where(active, g, lam)])
 
 
-def _augmented_lagrangian(problem: _Problem, w, rho):
-    """L(u, lambda) = J + sum(max(0, lambda + rho g)^2 - lambda^2) / (2 rho), the PHR
-    augmented Lagrangian of the scaled constraints g at comfort weight ``w``."""
+FD_STEP = 1e-5
+"""Relative step h_j = FD_STEP max(1, |u_j|) of the central differences of the exact
+gradient that give the Newton polish its Hessian (docs/tuning.md, "Tuning")."""
 
-    def aug(u, lam):
+
+def evaluator(problem: _Problem, w):
+    """ev(u) -> (J, g, dJ/du, dg/du) at comfort weight ``w``: objective, scaled
+    constraints (metric, upper, lower; `_Problem.parts`) and their first derivatives
+    (shape (n,), (m, n)), by forward mode over the n <= 4 unknowns (`jax.jacfwd`: on
+    the tension-limited case its vmap over 5 points compiled in 3.9 s against 8.6 s
+    for `jax.jacrev` and ran 1.7x faster; 2-core x86_64, loaded)."""
+
+    def f(u):
         J, g = problem.parts(u, w)
-        return J + jnp.sum(jnp.maximum(0.0, lam + rho * g) ** 2 - lam**2) / (2 * rho)
+        out = jnp.concatenate([J[None], g])
+        return out, out
 
-    return aug
+    def ev(u):
+        d, out = jax.jacfwd(f, has_aux=True)(u)
+        return out[0], out[1:], d[0], d[1:]
+
+    return ev
 
 
-def _run_augmented_lagrangian(problem: _Problem, w, grad_aug, optimizer, inner, outer, rho):
-    """(u, lambda) after ``outer`` multiplier updates lambda <- max(0, lambda + rho g),
-    each after ``inner`` projected ``optimizer`` steps on the augmented Lagrangian
-    (gradient ``grad_aug``), from u = 0 (the start) and lambda = 0."""
-    u0 = jnp.zeros(len(problem.names))
-    m = problem.parts(u0, w)[1].shape[0]
+def kkt_residual(ev_u, z, active):
+    """F(u, lambda) = [dJ + sum_a lambda_a dg_a; g_a (active); lambda_i (inactive)] from
+    an evaluation ``ev_u`` = (J, g, dJ, dg) at u = z[:n] (what `_kkt` gives)."""
+    _, g, dJ, dg = ev_u
+    lam = z[dJ.shape[0] :]
+    return jnp.concatenate([dJ + jnp.where(active, lam, 0.0) @ dg, jnp.where(active, g, lam)])
 
-    def inner_step(carry, _):
-        u, state, lam = carry
-        gr = grad_aug(u, lam)
+
+def _run_augmented_lagrangian(problem: _Problem, w, optimizer, inner, outer, rho):
+    """(u, lambda, (J, g, grad)) after ``outer`` multiplier updates lambda <- max(0,
+    lambda + rho g), each after ``inner`` projected ``optimizer`` steps on the PHR
+    augmented Lagrangian L = J + sum(max(0, lambda + rho g)^2 - lambda^2) / (2 rho),
+    from u = 0 (the start) and lambda = 0. One `lax.scan` of outer * inner + 1 steps,
+    each one evaluation of (J, g) with its reverse-mode pullback (`jax.vjp`); the
+    multiplier update uses the g of its step's own evaluation, then grad L = dJ +
+    sum(max(0, lambda + rho g) dg) is one pullback of (1, max(0, lambda + rho g)). The
+    last step only updates lambda and gives (J, g) at the AL point and grad L there with
+    the updated lambda (for `_initial_active_set`). Reverse mode here, not `evaluator`:
+    forward mode compiled 1.4 s faster but made the warm tension-limited tune 2.3x slower."""
+    n = len(problem.names)
+    m = len(problem.constraint_names) + 2 * n
+    u0 = jnp.zeros(n)
+
+    def step(carry, k):
+        u, state, lam, _ = carry
+        (J, g), back = jax.vjp(lambda u: problem.parts(u, w), u)
+        lam = jnp.where((k > 0) & (k % inner == 0), jnp.maximum(0.0, lam + rho * g), lam)
+        (gr,) = back((jnp.ones_like(J), jnp.maximum(0.0, lam + rho * g)))  # grad L in u
         upd, state = optimizer.update(gr, state, u)
-        u = optax.apply_updates(u, upd)
         # bounds: exact projection onto the box (their AL multipliers stay 0)
-        u = jnp.clip(u, problem.u_lo, problem.u_hi)
-        return (u, state, lam), None
+        u_next = jnp.clip(optax.apply_updates(u, upd), problem.u_lo, problem.u_hi)
+        return (u_next, state, lam, (u, J, g, gr)), None
 
-    def outer_step(carry, _):
-        u, state, lam = carry
-        (u, state, lam), _ = jax.lax.scan(inner_step, (u, state, lam), None, length=inner)
-        _, g = problem.parts(u, w)
-        lam = jnp.maximum(0.0, lam + rho * g)
-        return (u, state, lam), None
-
-    (u_al, _, lam_al), _ = jax.lax.scan(
-        outer_step, (u0, optimizer.init(u0), jnp.zeros(m)), None, length=outer
+    init_out = (u0, jnp.zeros(()), jnp.zeros(m), jnp.zeros(n))
+    carry = (u0, optimizer.init(u0), jnp.zeros(m), init_out)
+    (_, _, lam_al, (u_al, J_al, g_al, ga)), _ = jax.lax.scan(
+        step, carry, jnp.arange(inner * outer + 1)
     )
-    return u_al, lam_al
+    return u_al, lam_al, (J_al, g_al, ga)
 
 
-def _initial_active_set(problem: _Problem, w, grad_aug, u_al, lam_al, rho, tol):
-    """(active, lambda0) at the AL point: metric constraints the AL's own active set;
-    bounds where u sits on them (within ``tol``) with the projected gradient pushing
-    outward, their multiplier estimate from that gradient."""
-    _, g_al = problem.parts(u_al, w)
+def _initial_active_set(problem: _Problem, u_al, lam_al, g_al, ga, rho, tol):
+    """(active, lambda0) at the AL point (constraints ``g_al`` and AL gradient ``ga``
+    there): metric constraints the AL's own active set; bounds where u sits on them
+    (within ``tol``) with the projected gradient pushing outward, their multiplier
+    estimate from that gradient."""
     nc = len(problem.constraint_names)
-    ga = grad_aug(u_al, lam_al)
     span = problem.u_hi - problem.u_lo
     at_hi = (u_al >= problem.u_hi - tol) & (ga < 0)
     at_lo = (u_al <= problem.u_lo + tol) & (ga > 0)
@@ -319,62 +351,98 @@ def _initial_active_set(problem: _Problem, w, grad_aug, u_al, lam_al, rho, tol):
     return active, lam0
 
 
-def _newton_polish(problem: _Problem, w, z, act, newton: int):
-    """``newton`` damped, box-projected Newton steps on the KKT system F(u, lambda) = 0
-    with active set ``act``, from z = (u, lambda)."""
-    n = len(problem.names)
-    F = lambda z: _kkt(problem, z, w, act)
+def kkt_system(ev, z, act, step=FD_STEP):
+    """(F, dF/dz, ev at u) for the KKT system on active set ``act`` at z = (u, lambda),
+    from one batched evaluation ``jax.vmap(ev)`` at u and u +- h_j e_j (h_j = ``step``
+    max(1, |u_j|), default `FD_STEP`). The u-columns of the Lagrangian-gradient rows
+    (the Hessian of the Lagrangian) by central differences of its exact gradient,
+    symmetrised; every other block exactly from dg (F is linear in lambda, and its
+    constraint rows are g_a)."""
+    n = z.shape[0] - act.shape[0]
+    u, lam = z[:n], z[n:]
+    lam_a = jnp.where(act, lam, 0.0)
+    h = step * jnp.maximum(1.0, jnp.abs(u))
+    pts = jnp.concatenate([u[None], u + jnp.diag(h), u - jnp.diag(h)])
+    evs = jax.vmap(ev)(pts)
+    grad = evs[2] + jnp.einsum("i,pij->pj", lam_a, evs[3])  # grad_u Lagrangian, per point
+    hess = (grad[1 : n + 1] - grad[n + 1 :]) / (2 * h[:, None])
+    hess = 0.5 * (hess + hess.T)
+    ev_u = jax.tree_util.tree_map(lambda a: a[0], evs)
+    dg = ev_u[3]
+    top = jnp.concatenate([hess, jnp.where(act[None, :], dg.T, 0.0)], axis=1)
+    bottom = jnp.concatenate([jnp.where(act[:, None], dg, 0.0), jnp.diag(~act * 1.0)], axis=1)
+    return kkt_residual(ev_u, z, act), jnp.concatenate([top, bottom]), ev_u
 
-    def newton_step(z, _):
-        Fz = F(z)
-        Jz = jax.jacfwd(F)(z)
+
+NEWTON_TOL = 1e-13
+"""The Newton polish stops once max |F| <= this (the residual's rounding floor is
+~1e-16 on the cases of docs/tuning.md; the acceptance test asks for 1e-7)."""
+
+
+def _newton_polish(problem: _Problem, ev, z, act, newton: int):
+    """Up to ``newton`` damped, box-projected Newton steps on the KKT system F(u, lambda)
+    = 0 with active set ``act``, from z = (u, lambda) (`kkt_system`), stopping once max
+    |F| <= `NEWTON_TOL`; the iteration that stops only evaluates. Returns (z, ev at the
+    start, ev at z)."""
+    n, m = len(problem.names), act.shape[0]
+
+    def body(carry):
+        k, z, first, _, _ = carry
+        Fz, Jz, ev_u = kkt_system(ev, z, act)
+        first = jax.tree_util.tree_map(lambda a, b: jnp.where(k == 0, a, b), ev_u, first)
+        stop = (k >= newton) | (jnp.max(jnp.abs(Fz)) <= NEWTON_TOL)
         dz = jnp.linalg.solve(Jz, -Fz)
         dz = jnp.where(jnp.all(jnp.isfinite(dz)), dz, 0.0)
         # damp wild steps (the AL point is close to the KKT point)
         scale = jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.max(jnp.abs(dz[:n])), 1e-300))
-        z = z + scale * dz
+        zs = z + scale * dz
         # projected Newton: the bounds are a box in u
-        return jnp.concatenate([jnp.clip(z[:n], problem.u_lo, problem.u_hi), z[n:]]), None
+        zs = jnp.concatenate([jnp.clip(zs[:n], problem.u_lo, problem.u_hi), zs[n:]])
+        return k + 1, jnp.where(stop, z, zs), first, ev_u, stop
 
-    z, _ = jax.lax.scan(newton_step, z, None, length=newton)
-    return z
+    blank = (jnp.zeros((), z.dtype), jnp.zeros(m, z.dtype), jnp.zeros(n, z.dtype))
+    blank = (*blank, jnp.zeros((m, n), z.dtype))
+    init = (jnp.asarray(0), z, blank, blank, jnp.asarray(False))
+    _, z, first, last, _ = jax.lax.while_loop(lambda c: ~c[4], body, init)
+    return z, first, last
 
 
 ACTIVE_SET_ROUNDS = 4
 
 
-def _blocking_step(problem: _Problem, w, u_prev, u_new, act):
-    """(t, block): where the Newton path u_prev -> u_new first crosses an inactive
-    constraint that held at u_prev (linear interpolation of the scaled g), t in [0, 1]
-    (1 if none does), and the mask of the constraints crossed there."""
-    _, g0 = problem.parts(u_prev, w)
-    _, g1 = problem.parts(u_new, w)
+def _blocking_step(g0, g1, act):
+    """(t, block): where the Newton path u_prev -> u_new (scaled constraints ``g0``,
+    ``g1`` there) first crosses an inactive constraint that held at u_prev (linear
+    interpolation of g), t in [0, 1] (1 if none does), and the mask of the
+    constraints crossed there."""
     cross = ~act & (g0 <= 1e-10) & (g1 > 1e-10)
     t = jnp.where(cross, jnp.clip(g0 / jnp.minimum(g0 - g1, -1e-300), 0.0, 1.0), 1.0)
     t_min = jnp.min(t)
     return t_min, cross & (t <= t_min + 1e-12)
 
 
-def _active_set_newton(problem: _Problem, w, z0, active, newton: int, tol):
+def _active_set_newton(problem: _Problem, ev, z0, active, newton: int, tol):
     """`ACTIVE_SET_ROUNDS` primal-dual active-set rounds: Newton on the current set;
     if that crosses a constraint that held, step back to the first one crossed and
     activate it (so that a Newton step past several constraints, or into the box,
     does not activate conflicting ones); else activate violated constraints and bounds
     reached, and release those with negative multipliers. Returns the last polished
-    z = (u, lambda) and the active set it was polished on."""
+    z = (u, lambda), the active set it was polished on and the evaluation there; the
+    rounds evaluate only inside the Newton iterations (`_newton_polish`)."""
     n = len(problem.names)
     nc = len(problem.constraint_names)
 
     def active_set_round(carry, _):
-        z, act, _, _ = carry
-        zn = _newton_polish(problem, w, z, act, newton)
+        z, act = carry
+        zn, ev_start, ev_end = _newton_polish(problem, ev, z, act, newton)
+        # zn is finite unless z0 was (non-finite steps are zeroed), and then zn = z0
         zn = jnp.where(jnp.all(jnp.isfinite(zn)), zn, z0)
-        _, g = problem.parts(zn[:n], w)
+        g = ev_end[1]
         lam = zn[n:]
         on_box = jnp.concatenate(
             [jnp.zeros(nc, bool), zn[:n] >= problem.u_hi - tol, zn[:n] <= problem.u_lo + tol]
         )
-        t, block = _blocking_step(problem, w, z[:n], zn[:n], act)
+        t, block = _blocking_step(ev_start[1], g, act)
         blocked = jnp.any(block)
         new = jnp.where(
             blocked,
@@ -382,37 +450,39 @@ def _active_set_newton(problem: _Problem, w, z0, active, newton: int, tol):
             (act & (lam > 0)) | (~act & ((g > 1e-10) | on_box)),
         )
         u = jnp.where(blocked, z[:n] + t * (zn[:n] - z[:n]), zn[:n])
-        return (jnp.concatenate([u, jnp.where(new & ~block, lam, 0.0)]), new, zn, act), None
+        nxt = jnp.concatenate([u, jnp.where(new & ~block, lam, 0.0)])
+        return (nxt, new), (zn, act, ev_end)
 
-    (_, _, z, active), _ = jax.lax.scan(
-        active_set_round, (z0, active, z0, active), None, length=ACTIVE_SET_ROUNDS
-    )
-    return z, active
+    _, out = jax.lax.scan(active_set_round, (z0, active), None, length=ACTIVE_SET_ROUNDS)
+    return jax.tree_util.tree_map(lambda a: a[-1], out)
 
 
-def _polish_accepted(problem: _Problem, w, z, active, u_al):
-    """(ok, residual): the polished z is finite, feasible, has a KKT residual max |F|
-    below 1e-7, nonnegative active multipliers and an objective no worse than the AL
-    point's (up to 1e-3 relative: the AL point may be slightly infeasible)."""
-    n = len(problem.names)
-    res = jnp.max(jnp.abs(_kkt(problem, z, w, active)))
-    u_n, lam_n = z[:n], z[n:]
-    J_n, g_n = problem.parts(u_n, w)
-    J_al, _ = problem.parts(u_al, w)
+def _polish_accepted(ev_n, z, active, J_al, g_al):
+    """(ok, residual): the polished z (evaluation ``ev_n`` there) is finite, feasible,
+    has a KKT residual max |F| below 1e-7, nonnegative active multipliers and an
+    objective no worse than the AL point's ``J_al`` (constraints ``g_al`` there), up to
+    1e-3 relative, or, where the AL point is infeasible, no worse than its Lagrangian
+    J_al + sum_a lambda_a g_al,a with the polished multipliers (a minimum of the
+    Lagrangian is below it to second order; the AL's Adam iterate can end ~1 % outside
+    a constraint, and making it feasible costs about that much objective)."""
+    res = jnp.max(jnp.abs(kkt_residual(ev_n, z, active)))
+    J_n, g_n = ev_n[0], ev_n[1]
+    lam_a = jnp.where(active, z[ev_n[2].shape[0] :], 0.0)
+    slack = jnp.maximum(0.0, lam_a @ g_al) + 1e-3 * jnp.abs(J_al) + 1e-12
     ok = (
         jnp.all(jnp.isfinite(z))
         & (res < 1e-7)
         & jnp.all(g_n <= 1e-9)
-        & jnp.all(jnp.where(active, lam_n, 0.0) >= -1e-12)
-        & (J_n <= J_al + 1e-3 * jnp.abs(J_al) + 1e-12)
+        & jnp.all(lam_a >= -1e-12)
+        & (J_n <= J_al + slack)
     )
     return ok, res
 
 
-def _tuning_result(problem: _Problem, w, u, lam, active, res, ok) -> TuningResult:
-    """The `TuningResult` at unknowns ``u`` (full nonlinear, Wk metrics of the car there)."""
+def _tuning_result(problem: _Problem, w, u, J, lam, active, res, ok) -> TuningResult:
+    """The `TuningResult` at unknowns ``u`` with objective ``J`` there (full nonlinear,
+    Wk metrics of the car there)."""
     nc = len(problem.constraint_names)
-    J, _ = problem.parts(u, w)
     car = problem.car_of(u)
     met, lift = problem.metrics_and_liftoff(car, full=True)
     cv = (
@@ -443,18 +513,24 @@ def _tuning_result(problem: _Problem, w, u, lam, active, res, ok) -> TuningResul
 @eqx.filter_jit
 def _solve(problem: _Problem, w, optimizer, inner: int, outer: int, rho, newton: int):
     """The whole solve at comfort weight ``w``: augmented Lagrangian, then the KKT
-    polish on the active set it found, kept only if accepted (`_polish_accepted`)."""
+    polish on the active set it found, kept only if accepted (`_polish_accepted`).
+    Three evaluation sites (XLA compiles each separately): (J, g) and its pullback in
+    the AL scan, `evaluator` vmapped in the Newton polish, the full metrics in
+    `_tuning_result`."""
     n = len(problem.names)
-    grad_aug = jax.grad(_augmented_lagrangian(problem, w, rho))
-    u_al, lam_al = _run_augmented_lagrangian(problem, w, grad_aug, optimizer, inner, outer, rho)
+    ev = evaluator(problem, w)
+    u_al, lam_al, (J_al, g_al, ga) = _run_augmented_lagrangian(
+        problem, w, optimizer, inner, outer, rho
+    )
     tol = 1e-9 * (problem.u_hi - problem.u_lo)
-    active, lam0 = _initial_active_set(problem, w, grad_aug, u_al, lam_al, rho, tol)
+    active, lam0 = _initial_active_set(problem, u_al, lam_al, g_al, ga, rho, tol)
     z0 = jnp.concatenate([u_al, jnp.where(active, lam0, 0.0)])
-    z, active = _active_set_newton(problem, w, z0, active, newton, tol)
-    ok, res = _polish_accepted(problem, w, z, active, u_al)
+    z, active, ev_n = _active_set_newton(problem, ev, z0, active, newton, tol)
+    ok, res = _polish_accepted(ev_n, z, active, J_al, g_al)
     u = jnp.where(ok, z[:n], u_al)
+    J = jnp.where(ok, ev_n[0], J_al)
     lam = jnp.where(ok, jnp.where(active, z[n:], 0.0), jnp.where(active, lam0, 0.0))
-    return _tuning_result(problem, w, u, lam, active, res, ok)
+    return _tuning_result(problem, w, u, J, lam, active, res, ok)
 
 
 _DEFAULT_OPTIMIZER = None
@@ -673,6 +749,7 @@ def tune(
         skew_nodes=skew_nodes,
     )
     w = jnp.asarray(parse_objective(objective), dtype=float)
+    check_solver_settings(inner, outer, newton)
     res = _solve(
         problem,
         w,
@@ -685,6 +762,13 @@ def tune(
     if throw:
         raise_if_infeasible(res, problem)
     return res
+
+
+def check_solver_settings(inner, outer, newton) -> None:
+    """`QcarInputError` unless ``inner`` >= 1 and ``outer``, ``newton`` >= 0 (integers)."""
+    for name, v, least in (("inner", inner, 1), ("outer", outer, 0), ("newton", newton, 0)):
+        if int(v) != v or int(v) < least:
+            raise QcarInputError(f"{name} = {v!r} must be an integer >= {least}")
 
 
 def raise_if_infeasible(res: TuningResult, problem: _Problem) -> None:
@@ -758,6 +842,7 @@ def pareto_front(
         skew_nodes=skew_nodes,
     )
     w = np.asarray(weights, dtype=float)
+    check_solver_settings(inner, outer, newton)
     if w.ndim != 1 or not np.all((w >= 0) & (w <= 1)):
         raise QcarInputError("Pareto weights must be a 1-D list of numbers in [0, 1]")
     return _pareto(
