@@ -72,6 +72,7 @@ def test_sine_table_against_the_sum():
     assert jax.jit(lambda r: r.for_span(0.0, 1.0).n.shape[0])(road) == 1000
 
 
+@pytest.mark.slow
 def test_simulate_on_tabulated_road_equals_direct_sum():
     """`simulate` tabulates an ISO 8608 road (`Road.for_span`); under jit in the road it
     integrates the direct sum instead. At rtol 1e-10 the two histories agree to 1e-10 m
