@@ -23,6 +23,7 @@ core.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -49,9 +50,12 @@ def tabulate_sines(amplitude, omega, phase, t0: float, h: float, n: int) -> np.n
     return out.reshape(3, nb * BLOCK)[:, :n]
 
 
+@jax.jit
 def quintic_hermite(values, t0, h, t):
     """(z, z', z'') at time ``t`` [s] of the quintic Hermite interpolant of the table
-    ``values`` (3, n) = z, z', z'' at the knots t0 + k h (index clamped to the span)."""
+    ``values`` (3, n) = z, z', z'' at the knots t0 + k h (index clamped to the span).
+    Jitted: an integrator traces the road at every stage and event; as a nested jit it is
+    traced and lowered once (0.8 s of a 60 s simulation's 2.3 s of tracing otherwise)."""
     n = values.shape[1]
     x = (t - t0) / h
     i = jnp.clip(jnp.floor(x), 0, n - 2).astype(jnp.int32)
