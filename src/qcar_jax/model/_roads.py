@@ -213,7 +213,7 @@ class ISO8608(AbstractRoad):
 
     def __call__(self, t):
         t = as_float_array(t)
-        w = 2 * jnp.pi * self.n * self.speed
+        w = self.angular_frequencies
         arg = w * t + self.phase
         c, s = jnp.cos(arg), jnp.sin(arg)
         a = self.amplitude
@@ -222,6 +222,11 @@ class ISO8608(AbstractRoad):
     def duration(self):
         return None
 
+    @property
+    def angular_frequencies(self):
+        """The lines' angular frequencies w_i = 2 pi n_i v [rad/s]."""
+        return 2 * jnp.pi * self.n * self.speed
+
     def for_span(self, t0: float, t1: float) -> AbstractRoad:
         """`SineTable` of this realisation on [t0, t1] [s] (a lookup and a degree-5
         polynomial per evaluation instead of 2 x ``components`` trigonometric calls);
@@ -229,7 +234,7 @@ class ISO8608(AbstractRoad):
         road), so that derivatives in the road stay exact."""
         if not is_concrete(self):
             return self
-        w = 2 * np.pi * np.asarray(self.n) * float(self.speed)
+        w = np.asarray(self.angular_frequencies)
         return SineTable.of(self.amplitude, w, self.phase, float(t0), float(t1))
 
 
@@ -238,9 +243,8 @@ class SineTable(AbstractRoad):
     """A sum of sinusoids sum_i a_i cos(w_i t + phi_i) tabulated on [t0, t0 + (n-1) h]:
     z, z', z'' at the knots exact to rounding, quintic Hermite between them (`_sine_table`:
     knot spacing h = 0.07 / max w_i; z to rounding, z' to ~4e-11 and z'' to ~5e-9 of their
-    largest values). Outside the span
-    the end intervals' polynomials are extrapolated (inaccurate: keep t inside). Built by
-    `ISO8608.for_span`, which `simulate` calls."""
+    largest values). Outside the span the end intervals' polynomials are extrapolated
+    (inaccurate: keep t inside). Built by `ISO8608.for_span`, which `simulate` calls."""
 
     t0: jnp.ndarray = eqx.field(converter=as_float_array)
     h: jnp.ndarray = eqx.field(converter=as_float_array)

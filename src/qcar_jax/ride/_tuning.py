@@ -545,11 +545,6 @@ def default_optimizer() -> optax.GradientTransformation:
     return _DEFAULT_OPTIMIZER
 
 
-@eqx.filter_jit
-def _metrics_jit(car, spectrum, method, wk, nodes):
-    return road_metrics(car, spectrum, method=method, nonlinear=False, wk=wk, nodes=nodes)
-
-
 def _tuned_names(tune: Sequence[str]) -> tuple[str, ...]:
     """The tuned parameter names, checked (`QcarInputError`): non-empty, each in
     `TUNABLE`, none repeated."""
@@ -661,7 +656,8 @@ def make_problem(
     )
     comfort = "rms_a2_wk" if weighting == "wk" else "rms_a2"
     if scales is None:
-        m0 = _metrics_jit(car, spectrum, method, comfort == "rms_a2_wk", nodes)
+        wk = comfort == "rms_a2_wk"
+        m0 = road_metrics(car, spectrum, method=method, nonlinear=False, wk=wk, nodes=nodes)
         scales = (float(m0[comfort]), float(m0.rms_tire_load))
     return _Problem(
         names=names,
