@@ -17,20 +17,25 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import jax
 import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from qcar_jax import QuarterCar
+from qcar_jax import QuarterCar, simulate
 from qcar_jax._errors import QcarInputError
 from qcar_jax.cli import main
 from qcar_jax.model._roads import ISO8608, RoadSpectrum
 from qcar_jax.report._tune import liftoff_dict, liftoff_warning
-from qcar_jax.ride._liftoff import airborne_fraction, flight_statistics, wheel_impulse_response
+from qcar_jax.ride._liftoff import (
+    _lag_sums,
+    airborne_fraction,
+    flight_statistics,
+    wheel_impulse_response,
+)
 from qcar_jax.ride._metrics import (
     liftoff_probability,
     metrics_from_statistics,
-    simulated_metrics,
     static_sag,
 )
 from qcar_jax.ride._spectral import response_statistics
@@ -41,11 +46,11 @@ from qcar_jax.ride._tuning import make_problem
 #: predicted airborne fraction is 0.03; both constraints active, docs/tuning.md). Kept as
 #: numbers: the tuning's compilation takes minutes; `test_tuned_design_on_liftoff_limit`
 #: checks that it is on both constraints.
-TUNED = {"k2": 11772.0, "c2": 782.1468512243857}
-#: validation simulation [s] (10 batches of 19.5 s after a 5 s transient, longer than
-#: the ~7 s beat of the 400 road sinusoids); the batch-means standard error of the airborne
-#: fraction is then ~3.6 % of it (400 s: 2.5 %, docs/tuning.md)
-SIM_T = 200.0
+TUNED = {"k2": 11772.0, "c2": 777.9799618608944}
+#: validation simulation [s] per road realisation (5 batches of 50 s after a 5 s
+#: transient, longer than the ~7 s beat of the 400 road sinusoids); over four realisations
+#: the batch-means standard error of the airborne fraction is ~1.7 % of it
+SIM_T = 255.0
 
 
 @pytest.fixture(scope="module")
@@ -102,6 +107,17 @@ def test_flight_model_pieces(road_d, tuned_car):
         )
         ref = [(expm(A * t) @ [0, 0, 1 / m1, 0])[0] for t in taus]
         np.testing.assert_allclose(wheel_impulse_response(car, taus), ref, rtol=1e-10, atol=1e-16)
+    # the autocovariance sums by angle addition against the direct cosine sums
+    rng = np.random.default_rng(0)
+    om, S = np.sort(rng.uniform(1.0, 700.0, 64)), rng.uniform(0.0, 1.0, 64)
+    lags = 0.3 + 1.3e-3 * np.arange(37)
+    ref = [
+        np.cos(np.outer(lags, om)) @ S,
+        -np.sin(np.outer(lags, om)) @ (S * om),
+        -np.cos(np.outer(lags, om)) @ (S * om**2),
+    ]
+    for got, want in zip(_lag_sums(S, om, 0.3, 1.3e-3, 37), ref, strict=True):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.max(np.abs(want)))
     _, sp = road_d
     fs = flight_statistics(tuned_car, sp)
     assert abs(float(fs.excursion_ratio) - 1.0) < 0.03, float(fs.excursion_ratio)
@@ -125,31 +141,60 @@ def test_tuned_design_on_liftoff_limit(road_d, tuned_car):
 
 
 @pytest.mark.slow
-def test_airborne_fraction_against_unilateral_simulation(road_d, tuned_car):
-    """The tuned design with unilateral contact, `SIM_T` s on the class D road at 20 m/s:
-    the simulated airborne fraction (from the located switches), mean flight and lift-off
-    rate within 3 batch-means standard errors of the frequency-domain predictions
-    (`ride._liftoff`; docs/tuning.md gives 400 s runs: the flight to 0.1 s.e., the rate
-    ~5 % high, ~2.5 s.e.)."""
-    road, sp = road_d
+def test_airborne_fraction_against_unilateral_simulation(tuned_car):
+    """The tuned design with unilateral contact on four realisations (seeds 3-6) of the
+    class D road at 20 m/s, `SIM_T` s each: the airborne fraction (from the located
+    switches), the lift-off rate and the mean flight, pooled over 4 x 5 batches (the
+    realisations are independent, so the batch-means standard error is honest), within 3
+    standard errors of the frequency-domain predictions (`ride._liftoff`). rtol 1e-9: at
+    1e-6 a graze shorter than a step goes uncounted, 2.4 % of the lift-offs on this road
+    (docs/tuning.md). The measured rate is below Rice's upcrossing rate (the touchdown
+    term's deficit; 1.7 % on 4000 s of simulation, docs/tuning.md)."""
+    sp = RoadSpectrum.from_road(ISO8608.make("D", 20.0, 3, components=400))
     fs = flight_statistics(tuned_car, sp)
     sim_car = tuned_car.with_contact("unilateral")
-    est, se, sim = simulated_metrics(sim_car, road, SIM_T, batches=10)
-    frac, err = float(est.tension_fraction), float(se.tension_fraction)
-    assert err < 0.06 * frac  # the comparison has teeth
-    assert abs(frac - float(fs.airborne_fraction)) < 3 * err, (frac, fs.airborne_fraction, err)
-    # the pieces, from the located lift-off / touchdown times (batch means over 10 batches)
-    tsw = np.asarray(sim.t_switch)[: int(sim.n_switches)]
-    lo, td = tsw[0::2], np.append(tsw[1::2], SIM_T)[: len(tsw[0::2])]
-    edges = np.linspace(5.0, SIM_T, 11)
-    rate, dur = [], []
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
-        k = (lo >= a) & (lo < b)
-        rate.append(k.sum() / (b - a))
-        dur.append(np.mean(td[k] - lo[k]))
-    for vals, pred in ((rate, fs.liftoff_rate), (dur, fs.mean_flight)):
+    air, rate, dur = [], [], []
+    for seed in (3, 4, 5, 6):
+        road = ISO8608.make("D", 20.0, seed, components=400)
+        # the realisations share the spectrum (random phases only): one prediction
+        assert float(airborne_fraction(tuned_car, RoadSpectrum.from_road(road))) == (
+            pytest.approx(float(fs.airborne_fraction), rel=1e-12)
+        )
+        sim = simulate(sim_car, road, SIM_T, dt=0.01, rtol=1e-9, atol=1e-12, max_steps=2**20)
+        tsw = np.asarray(sim.t_switch)[: int(sim.n_switches)]
+        lo, td = tsw[0::2], np.append(tsw[1::2], SIM_T)[: len(tsw[0::2])]
+        edges = np.linspace(5.0, SIM_T, 6)
+        for a, b in zip(edges[:-1], edges[1:], strict=True):
+            air.append(np.sum(np.clip(td, a, b) - np.clip(lo, a, b)) / (b - a))
+            k = (lo >= a) & (lo < b)
+            rate.append(k.sum() / (b - a))
+            dur.append(np.mean(td[k] - lo[k]))
+    for vals, pred in ((air, fs.airborne_fraction), (rate, fs.liftoff_rate), (dur, fs.mean_flight)):
         m, s = np.mean(vals), np.std(vals, ddof=1) / np.sqrt(len(vals))
+        assert s < 0.03 * m  # the comparison has teeth
         assert abs(m - float(pred)) < 3 * s, (m, float(pred), s)
+    assert np.mean(rate) < float(fs.upcrossing_rate)
+
+
+@pytest.mark.slow
+def test_touchdown_term_gradient(road_d, tuned_car):
+    """The touchdown term is differentiable: d(airborne fraction)/d c2 by reverse mode
+    against central differences (h = 1e-4 c2; measured 7.5e-6 relative: Delta's flight
+    end moves on the tau grid, a step that differences see and the derivative does not),
+    and Delta is a deficit of about 1 % (the wheel that flew lifts off less often one
+    wheel-hop period later)."""
+    _, sp = road_d
+
+    def frac(c2):
+        return flight_statistics(tuned_car.replace(c2=c2), sp).airborne_fraction
+
+    c2 = float(tuned_car.c2)
+    g = float(jax.jit(jax.grad(frac))(c2))
+    f = jax.jit(frac)
+    fd = (float(f(c2 * (1 + 1e-4))) - float(f(c2 * (1 - 1e-4)))) / (2e-4 * c2)
+    assert g == pytest.approx(fd, rel=1e-4)
+    change = float(flight_statistics(tuned_car, sp).touchdown_change)
+    assert -0.02 < change < -0.005, change
 
 
 def test_cli_liftoff_limit_checked(tmp_path, capsys):

@@ -43,14 +43,36 @@ eta > H(tau) = max_{s <= tau} (-b_u(s)/a_u(s)) (infinite once a_u <= 0), and
 The same formula with (a, b) gives the bilateral excursion, whose exact mean is
 P(xi1 > u)/nu (`FlightStatistics.excursion_ratio` compares them).
 
-Checked against simulation (docs/tuning.md): the mean flight within the simulation's
-standard error, the lift-off rate 3-6 % high: after the first touchdown the unilateral
-contact phases are not the bilateral process (upcrossings swallowed by a flight account for
-only ~0.4 % of it, by Rice's second-order product density).
+**After the touchdown** the unilateral wheel is not the bilateral one: it differs by the
+response of the car in contact (wheel compliance G(s), `frequency_responses`) to the
+tension the bilateral tire exerted in flight, delta = G * (k1 g_u) on [0, T_flight]
+(exact for the linearised car: a sum over the four contact poles p_j with residues r_j,
+delta(t) = Re sum_j r_j e^{p_j t} int e^{-p_j s} k1 g_u(s) ds once the flight is over).
+Later lift-offs are upcrossings of the shifted process: Rice's conditional intensity of an
+upcrossing at lag t given the upcrossing (u, eta) at 0 (the Gaussian pair (xi1, xi1') at
+t conditioned on (u, eta)), with the conditional mean shifted by (delta, delta') and 0 in
+flight, against the same without the shift (the bilateral second-order product density),
+integrated over t and over eta (Rayleigh), gives the change Delta in the expected number
+of later lift-offs per lift-off (negative: the wheel that flew comes down harder and
+lifts off less often one wheel-hop period later). Each lift-off changing the later ones by
+Delta, the stationary rate is
+
+    nu_lift = nu_Rice / (1 - Delta)
+
+(Delta ~ -1 % on class D roads; the flight swallowing later upcrossings is part of it).
+
+Checked against simulation (docs/tuning.md; four 1000 s road realisations with located
+switches at rtol 1e-9): the tension probability to 0.2 %, the mean flight 0.6 % long, the
+lift-off rate 0.6 % high (Rice's alone: 1.7 %), the airborne fraction 1.2 % high (without
+the touchdown term: 2.3 %).
 
 Grids: R, R' by Gauss-Legendre in ln f on the band (``nodes``); tau on ``tau_nodes``
 uniform steps up to 4 ballistic flight times 2 E[eta] m1/W; h_w in closed form
-(`wheel_impulse_response`); the convolution and E[T] by the trapezoidal rule.
+(`wheel_impulse_response`); the convolution and E[T] by the trapezoidal rule. Delta:
+eta on `ETA_NODES` Gauss-Legendre nodes up to 7 sqrt(lambda2); the lag t by the
+trapezoidal rule on two uniform segments, `AFTER_NODES[0]` up to 4 / (the wheel-hop
+pair's decay rate) and `AFTER_NODES[1]` on from there to 5 / (the slowest pole's decay
+rate) more.
 Pure, jit/vmap/grad-able in the car and the spectrum.
 """
 
@@ -59,30 +81,42 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..model._car import QuarterCar
 from ..model._equations import require_equilibrium
 from ..model._linear import frequency_responses
 from ..model._roads import RoadSpectrum
 from ._metrics import edgeworth_level
-from ._spectral import ResponseStatistics, log_nodes, response_statistics
+from ._spectral import ResponseStatistics, car_poles, log_nodes, response_statistics
 
 #: the tau grid spans this many ballistic flight times 2 E[eta] m1 / W
 TAU_SPAN = 4.0
+#: Gauss-Legendre nodes in the lift-off gap velocity eta (on [0, 7 sqrt(lambda2)]) of
+#: the touchdown term Delta
+ETA_NODES = 24
+#: trapezoidal nodes of the lag after a lift-off: up to 4 wheel-hop decay times, then
+#: 5 decay times of the slowest pole
+AFTER_NODES = (400, 200)
 
 
 class FlightStatistics(eqx.Module):
     """Predicted contact-loss statistics of a unilateral tire on a random road (SI).
 
     ``airborne_fraction`` [-] = ``liftoff_rate`` [1/s] x ``mean_flight`` [s];
-    ``tension_probability`` [-]: the bilateral P(x1 > 0) (`_metrics.liftoff_probability`,
-    elongation form); ``gap_velocity_rms`` sqrt(lambda2) [m/s] (rms of x1');
-    ``mean_excursion`` [s]: the mean-path bilateral excursion (same approximation as
-    ``mean_flight``), to be compared with the exact ``tension_probability / liftoff_rate``.
+    ``liftoff_rate`` = ``upcrossing_rate / (1 - touchdown_change)``: Rice's upcrossing
+    rate of the bilateral tire [1/s] and the change [-] in the expected number of later
+    lift-offs per lift-off (the touchdown term); ``tension_probability`` [-]: the
+    bilateral P(x1 > 0) (`_metrics.liftoff_probability`, elongation form);
+    ``gap_velocity_rms`` sqrt(lambda2) [m/s] (rms of x1'); ``mean_excursion`` [s]: the
+    mean-path bilateral excursion (same approximation as ``mean_flight``), to be compared
+    with the exact ``tension_probability / upcrossing_rate``.
     """
 
     airborne_fraction: jnp.ndarray
     liftoff_rate: jnp.ndarray
+    upcrossing_rate: jnp.ndarray
+    touchdown_change: jnp.ndarray
     mean_flight: jnp.ndarray
     tension_probability: jnp.ndarray
     gap_velocity_rms: jnp.ndarray
@@ -91,7 +125,7 @@ class FlightStatistics(eqx.Module):
     @property
     def excursion_ratio(self):
         """Mean-path bilateral excursion / its exact mean P(x1 > 0)/nu (1 if exact)."""
-        return self.mean_excursion * self.liftoff_rate / self.tension_probability
+        return self.mean_excursion * self.upcrossing_rate / self.tension_probability
 
 
 def _edgeworth_level(st: ResponseStatistics, nonlinear: bool):
@@ -140,6 +174,85 @@ def _convolution_matrix(car: QuarterCar, dt, n: int):
     return T.at[:, 0].multiply(0.5).at[i, i].multiply(0.5)
 
 
+def _lag_sums(S, om, t0, h, n: int, block: int = 16):
+    """R, R', R'' at the lags t0 + h k, k = 0..n-1, of the autocovariance
+    R(t) = sum_j S_j cos(om_j t): by angle addition over t = (t0 + h block m) + h l,
+    l < block, so the cosines and sines are taken on n/block + block lags instead of n
+    (two matrix products per sum; exact to rounding)."""
+    rows = -(-n // block)
+    big = om[None, :] * (t0 + h * block * jnp.arange(rows))[:, None]
+    small = om[None, :] * (h * jnp.arange(block))[:, None]
+    cb, sb, cs, ss = jnp.cos(big), jnp.sin(big), jnp.cos(small), jnp.sin(small)
+
+    def cos_sum(w):
+        return ((cb * w) @ cs.T - (sb * w) @ ss.T).reshape(-1)[:n]
+
+    def sin_sum(w):
+        return ((sb * w) @ cs.T + (cb * w) @ ss.T).reshape(-1)[:n]
+
+    return cos_sum(S), -sin_sum(S * om), -cos_sum(S * om**2)
+
+
+def _lags(S, om, t_hop, t_end, n: tuple[int, int]):
+    """Trapezoidal nodes and weights on (0, t_end] (``n[0]`` uniform steps up to t_hop,
+    ``n[1]`` from there on; the node at 0 is left out: no upcrossing follows at once) and
+    R, R', R'' there (`_lag_sums`)."""
+    ha, hb = t_hop / n[0], (t_end - t_hop) / n[1]
+    t = jnp.concatenate([ha * jnp.arange(1, n[0] + 1), t_hop + hb * jnp.arange(1, n[1] + 1)])
+    w = jnp.concatenate([jnp.full(n[0], ha), jnp.full(n[1], hb)])
+    w = w.at[n[0] - 1].set(0.5 * (ha + hb)).at[-1].multiply(0.5)
+    sums = [
+        jnp.concatenate(p)
+        for p in zip(
+            _lag_sums(S, om, ha, ha, n[0]), _lag_sums(S, om, t_hop + hb, hb, n[1]), strict=True
+        )
+    ]
+    return t, w, *sums
+
+
+def _touchdown_change(car, kappa, S, om, lam0, lam2, ue, au, bu, dt, eta_nodes, after_nodes):
+    """Delta: the change in the expected number of later lift-offs per lift-off, the
+    unilateral wheel against the bilateral one (module docstring, "After the
+    touchdown"). ``au, bu`` the mean-path flight gap on the tau grid of step ``dt``."""
+    n_tau = au.shape[0] - 1
+    tau = dt * jnp.arange(n_tau + 1)
+    xg, wg = np.polynomial.legendre.leggauss(eta_nodes)
+    top = 7.0 * jnp.sqrt(lam2)
+    eta = 0.5 * (xg + 1.0) * top
+    w_eta = 0.5 * wg * top * eta / lam2 * jnp.exp(-(eta**2) / (2.0 * lam2))
+    gap = eta[:, None] * au[None, :] + bu[None, :]
+    # the flight on the mean path: until the gap first returns to 0
+    down = gap[:, 1:] <= 0
+    i_end = jnp.where(jnp.any(down, axis=1), jnp.argmax(down, axis=1) + 1, n_tau)
+    t_end = dt * i_end
+    force = car.k1 * jnp.where(jnp.arange(n_tau + 1)[None, :] < i_end[:, None], gap, 0.0)
+    # delta(t) = Re sum_j r_j e^{p_j t} F_j, F_j = int e^{-p_j s} k1 g_u(s) ds (the flight)
+    p, _, da = car_poles(car, kappa)
+    r = (car.m2 * p**2 + car.c2 * p + car.k2) / jnp.polyval(da, p)
+    w_tau = jnp.full(n_tau + 1, dt).at[0].multiply(0.5).at[-1].multiply(0.5)
+    F = (force * w_tau) @ jnp.exp(-p[None, :] * tau[:, None])
+    # lags: the wheel-hop pair's decay (the pole of largest modulus), then the slowest
+    decay = -p.real
+    t_hop = jnp.maximum(4.0 / decay[jnp.argmax(jnp.abs(p))], 2.0 * tau[-1])
+    t, wt, R, R1, R2 = _lags(S, om, t_hop, t_hop + 5.0 / jnp.min(decay), after_nodes)
+    E = jnp.exp(p[None, :] * t[:, None])
+    delta, ddelta = ((r * F) @ E.T).real, ((r * p * F) @ E.T).real
+    m = ue * R / lam0 - eta[:, None] * R1 / lam2
+    md = ue * R1 / lam0 - eta[:, None] * R2 / lam2
+    c11 = lam0 - R**2 / lam0 - R1**2 / lam2
+    c12 = -R * R1 / lam0 - R1 * R2 / lam2
+    c22 = jnp.maximum(lam2 - R1**2 / lam0 - R2**2 / lam2 - c12**2 / c11, 1e-300)
+
+    def intensity(m, md):  # Rice: p(u) E[(xi')^+ | xi = u] under the Gaussian conditional
+        mu = md + c12 / c11 * (ue - m)
+        sd = jnp.sqrt(c22)
+        ey = sd * jax.scipy.stats.norm.pdf(mu / sd) + mu * jax.scipy.special.ndtr(mu / sd)
+        return jnp.exp(-((ue - m) ** 2) / (2.0 * c11)) / jnp.sqrt(2.0 * jnp.pi * c11) * ey
+
+    after = jnp.where(t[None, :] < t_end[:, None], 0.0, intensity(m + delta, md + ddelta))
+    return w_eta @ ((after - intensity(m, md)) @ wt)
+
+
 def flight_statistics(
     car: QuarterCar,
     spectrum: RoadSpectrum,
@@ -148,11 +261,13 @@ def flight_statistics(
     nonlinear: bool = True,
     nodes: int = 256,
     tau_nodes: int = 200,
+    touchdown: bool = True,
 ) -> FlightStatistics:
     """Lift-off rate, mean flight and airborne fraction of ``car`` with a unilateral tire
     on ``spectrum`` (module docstring; docs/tuning.md). ``st``: the car's
     `response_statistics` if already computed (its mean shift and third cumulant enter
-    with ``nonlinear``); the correlation shape R(tau) always comes from the band."""
+    with ``nonlinear``); the correlation shape R(tau) always comes from the band.
+    ``touchdown=False`` leaves out the touchdown term (lift-off rate = Rice's)."""
     kappa = require_equilibrium(car)[2]  # the entry-point check
     if st is None:
         st = response_statistics(car, spectrum, nonlinear=nonlinear, wk=False)
@@ -167,19 +282,26 @@ def flight_statistics(
     # tau grid: TAU_SPAN ballistic flights 2 E[eta] / (W/m1), E[eta] = sqrt(pi lam2 / 2)
     tau_max = TAU_SPAN * 2.0 * jnp.sqrt(jnp.pi * lam2 / 2.0) * car.m1 / car.weight
     dt = tau_max / tau_nodes
-    tau = dt * jnp.arange(tau_nodes + 1)
-    ph = om[None, :] * tau[:, None]
-    R = jnp.sum(S * jnp.cos(ph), axis=1)
-    dR = -jnp.sum(S * om * jnp.sin(ph), axis=1)
+    R, dR, _ = _lag_sums(S, om, 0.0, dt, tau_nodes + 1)
     a = -dR / lam2
-    b = (sig * w / wp) * (R / lam0 - 1.0)
+    ue = sig * w / wp
+    b = ue * (R / lam0 - 1.0)
     conv = car.k1 * _convolution_matrix(car, dt, tau_nodes)
-    flight = _mean_duration(a + conv @ a, b + conv @ b, lam2, dt)
+    au, bu = a + conv @ a, b + conv @ b
+    flight = _mean_duration(au, bu, lam2, dt)
     excursion = _mean_duration(a, b, lam2, dt)
     tension = jax.scipy.special.ndtr(-w)
+    change = jnp.zeros_like(rate)
+    if touchdown:
+        change = _touchdown_change(
+            car, kappa, S, om, lam0, lam2, ue, au, bu, dt, ETA_NODES, AFTER_NODES
+        )
+    lift = rate / (1.0 - change)
     return FlightStatistics(
-        airborne_fraction=rate * flight,
-        liftoff_rate=rate,
+        airborne_fraction=lift * flight,
+        liftoff_rate=lift,
+        upcrossing_rate=rate,
+        touchdown_change=change,
         mean_flight=flight,
         tension_probability=tension,
         gap_velocity_rms=jnp.sqrt(lam2),
