@@ -20,6 +20,8 @@ import functools
 import importlib
 import importlib.util
 import pkgutil
+import subprocess
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,7 +33,16 @@ MAX_FUNCTION_LINES = 80
 LONG_FUNCTIONS_ALLOWED: dict[str, str] = {}
 
 # Imports allowed inside functions: heavy optional dependencies, loaded only when used.
-LAZY_IMPORTS_ANYWHERE = ("matplotlib", "scipy", "importlib.metadata")
+# Diffrax, and the transient layer that imports it with Optimistix, are imported where an
+# integration runs: together 0.75 s of every `qcar` command that integrates nothing (a
+# harmonic-balance sweep: 4.0 -> 3.3 s warm, docs/sweeps.md).
+LAZY_IMPORTS_ANYWHERE = (
+    "matplotlib",
+    "scipy",
+    "importlib.metadata",
+    "diffrax",
+    "qcar_jax.transient._simulate",
+)
 # In the CLI also JAX itself, in `setup_jax`: the option modules (cli/_cmd_*.py) import no
 # JAX, so `qcar --help` answers at once; the runners (cli/_run_*.py) import at module level.
 LAZY_IMPORTS_IN_CLI = ("jax",)
@@ -461,3 +472,16 @@ def test_cli_parser_imports_no_jax():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert "passenger" in r.stdout
+
+
+def test_sweep_command_loads_without_diffrax():
+    """Importing the package and the sweep and normal-form runners loads neither Diffrax
+    nor Optimistix (0.75 s of every such command; they load where an integration runs)."""
+    code = (
+        "import sys, qcar_jax, qcar_jax.cli._run_sweep, qcar_jax.cli._run_normal_form; "
+        "print(sorted(m for m in ('diffrax', 'optimistix') if m in sys.modules))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
+    )
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -16,7 +16,6 @@ States are absolute: y = (xb1, x2, vb1, v2) [m, m, m/s, m/s] (docs/model.md); ti
 
 from __future__ import annotations
 
-import diffrax
 import jax
 import jax.numpy as jnp
 
@@ -138,6 +137,8 @@ def integrate_diffrax(car, y0, t, z, n_valid, road, substeps, *, solver=None, ad
     """The same model through ``diffrax.diffeqsolve`` (``StepTo`` on the sample
     grid refined ``substeps`` times, ``SaveAt(ts=t)``; default Tsit5 and
     ``diffrax.ForwardMode()``, which supports ``jax.jacfwd``). Returns (N, 4)."""
+    import diffrax  # here, not at import: only this integrator needs it
+
     if road is None:
         road = Sampled(t=t, zk=z, m=natural_spline_second_derivatives(t, z, n_valid))
     frac = jnp.arange(substeps) / substeps

@@ -48,7 +48,6 @@ import numpy as np
 from .._errors import QcarInputError
 from .._io import atomic_write_bytes, check_columns, csv_text, read_table
 from ..model._equations import output_channels
-from ..transient._simulate import simulate
 from ._channels import CHANNELS, COLUMN_ALIASES
 
 MIN_SAMPLES = 20
@@ -462,6 +461,8 @@ def synthetic_log(
     """
     t = np.asarray(t, dtype=float)
     channels = tuple(channels)
+    from ..transient._simulate import simulate  # Diffrax, loaded on first use
+
     sim = simulate(
         car,
         road,

@@ -39,7 +39,6 @@ metrics from the samples after a transient, with batch-means standard errors.
 
 from __future__ import annotations
 
-import diffrax
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -50,7 +49,6 @@ from .._errors import QcarInputError
 from ..model._car import QuarterCar
 from ..model._equations import require_equilibrium
 from ..model._roads import RoadSpectrum
-from ..transient._simulate import simulate
 from ._spectral import ResponseStatistics, response_statistics
 from ._weighting import wk_filter_samples
 
@@ -299,6 +297,10 @@ def simulated_metrics(
     """
     if not (t1 > t_transient >= 0):
         raise QcarInputError(f"need t1 = {t1} > t_transient = {t_transient} >= 0")
+    import diffrax
+
+    from ..transient._simulate import simulate  # Diffrax, loaded on first use
+
     sim = simulate(car, road, t1, dt=dt, rtol=rtol, atol=atol, max_steps=max_steps, throw=False)
     if bool(sim.escaped):
         raise QcarInputError(

@@ -34,7 +34,6 @@ from __future__ import annotations
 import functools
 import math
 
-import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -42,12 +41,24 @@ import numpy as np
 from ._linear_solve import solve_linear, varying
 from ._scaled import ScaledPoint, scaled_forcing
 
-_TAB = diffrax.Dopri8.tableau
-#: 13 stages of Dopri8 (the 14th is first-same-as-last with zero weights)
-_C = np.concatenate([[0.0], np.asarray(_TAB.c[:12])])
-_A = [np.asarray(a) for a in _TAB.a_lower[:12]]
-_B = np.asarray(_TAB.b_sol[:13])
-_E = np.asarray(_TAB.b_error[:13])
+
+@functools.cache
+def _dopri8():
+    """(c, a, b, e) of the 13 stages of Dopri8 (the 14th is first-same-as-last with zero
+    weights), from Diffrax's tableau; imported here, on first use, so that importing
+    the steady layer does not import Diffrax (0.3 s of every `qcar` command)."""
+    import diffrax
+
+    tab = diffrax.Dopri8.tableau
+    c = np.concatenate([[0.0], np.asarray(tab.c[:12])])
+    return (
+        c,
+        [np.asarray(a) for a in tab.a_lower[:12]],
+        np.asarray(tab.b_sol[:13]),
+        np.asarray(tab.b_error[:13]),
+    )
+
+
 #: samples of the start orbit's series used to find its switching times
 START_GRID = 512
 
@@ -74,6 +85,7 @@ def _field(p: ScaledPoint, t, Y, fly):
 def _rk_step(p, t, h, Y, fly, H: int):
     """One Dopri8 step: (Y_next, error estimate of w, Fourier quadrature increment of the
     orbit and of its derivative in w0 (2, 5, 2H+1), u1 at the 13 stages)."""
+    _C, _A, _B, _E = _dopri8()
     ks = []
     us = []
     for i in range(13):

@@ -12,8 +12,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from typing import TYPE_CHECKING
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -28,11 +28,14 @@ from ._orbit import AbstractPeriodicMethod, orbit_result
 from ._result import where_result
 from ._scaled import ScaledPoint, scaled_forcing, scaled_point, state_from_vec, vec_from_quadrature
 
+if TYPE_CHECKING:
+    import diffrax
+
 
 class Shooting(AbstractPeriodicMethod):
     """Shooting: Newton on the one-period map, Diffrax with variational equations.
 
-    ``solver`` a Diffrax solver (default Dopri8), adaptive step with
+    ``solver`` a Diffrax solver (default None: Dopri8), adaptive step with
     ``PIDController(rtol, atol)`` on the z0-scaled state; ``tol`` the Newton
     step tolerance (units of z0, on displacement and on d xi/d(omega t));
     ``max_newton`` iterations (each one integration of 4 + 16 + quadrature
@@ -56,7 +59,7 @@ class Shooting(AbstractPeriodicMethod):
     lift-off both contact models give identical results).
     """
 
-    solver: diffrax.AbstractSolver = eqx.field(static=True, default=diffrax.Dopri8())
+    solver: diffrax.AbstractSolver | None = eqx.field(static=True, default=None)
     rtol: float = eqx.field(static=True, default=1e-11)
     atol: float = eqx.field(static=True, default=1e-12)
     tol: float = eqx.field(static=True, default=1e-10)
@@ -191,6 +194,8 @@ def _vector_field(tau, y, args):
 
 def period_map(p: ScaledPoint, w, H: int, sh: Shooting):
     """Integrate one period from w: (w(2pi), monodromy, Fourier coefs (2, 2H+1), u1 samples, ok)."""
+    import diffrax  # here, not at import: the steady layer loads without Diffrax
+
     y0 = (w, jnp.eye(4, dtype=w.dtype), jnp.zeros((2, 2 * H + 1), dtype=w.dtype))
     ts = jnp.asarray(2.0 * np.pi * np.arange(sh.samples) / sh.samples)
     saveat = diffrax.SaveAt(
@@ -198,7 +203,7 @@ def period_map(p: ScaledPoint, w, H: int, sh: Shooting):
     )
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_vector_field),
-        sh.solver,
+        diffrax.Dopri8() if sh.solver is None else sh.solver,
         0.0,
         2.0 * math.pi,
         None,

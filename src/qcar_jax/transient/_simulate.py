@@ -182,9 +182,10 @@ def simulate(
     A graze (x1 reaching 0 and turning back within one step) can go unnoticed; its
     effect stays within the step's error control, but it is not counted as a flight: on
     an ISO class D road at 20 m/s 2.4 % of the lift-offs go uncounted at rtol 1e-6, 0.15 %
-    at 1e-9 (the airborne fraction is the same at both; docs/tuning.md). Gradients through the switch times are
-    defined (implicit function theorem at each located root) and correct away from
-    grazing; the unilateral loop of phases is reverse-mode differentiable only.
+    at 1e-9 (the airborne fraction is the same at both; docs/tuning.md). Gradients
+    through the switch times are defined (implicit function theorem at each located root)
+    and correct away from grazing; the unilateral loop of phases is reverse-mode
+    differentiable only.
 
     Jittable (``eqx.filter_jit``), vmappable over cars/roads, differentiable.
     """
