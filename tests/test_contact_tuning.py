@@ -197,6 +197,16 @@ def test_touchdown_term_gradient(road_d, tuned_car):
     assert -0.02 < change < -0.005, change
 
 
+def test_liftoff_model_outside_its_range(road_d, tuned_car, eqx_raise):
+    """A nearly undamped suspension (c2 = 1 N s/m: the touchdown perturbations ring for
+    minutes, the mean-path airborne fraction is 5) is an error naming the model, not a
+    number; the tuned design passes the same check."""
+    _, sp = road_d
+    with pytest.raises(Exception, match="lift-off model does not apply"):
+        jax.block_until_ready(airborne_fraction(tuned_car.replace(c2=1.0), sp))
+    assert 0 < float(airborne_fraction(tuned_car, sp)) < 1
+
+
 def test_cli_liftoff_limit_checked(tmp_path, capsys):
     """`qcar tune --max-liftoff` outside (0, 1): one error line, exit status 2."""
     rc = main(["tune", "--max-liftoff", "1.5", "--out", str(tmp_path / "t.json"), "--quiet"])

@@ -83,6 +83,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._checks import check
 from ..model._car import QuarterCar
 from ..model._equations import require_equilibrium
 from ..model._linear import frequency_responses
@@ -95,6 +96,13 @@ TAU_SPAN = 4.0
 #: Gauss-Legendre nodes in the lift-off gap velocity eta (on [0, 7 sqrt(lambda2)]) of
 #: the touchdown term Delta
 ETA_NODES = 24
+#: the entry-point check's message where the model's assumptions fail
+OUTSIDE_MODEL = (
+    "the lift-off model does not apply here: a predicted airborne fraction outside [0, 1) "
+    "or a touchdown term outside (-1, 0.5) (e.g. a nearly undamped suspension, c2 -> 0, "
+    "whose perturbations never decay); simulate the unilateral tire instead "
+    "(simulate with contact='unilateral')"
+)
 #: trapezoidal nodes of the lag after a lift-off: up to 4 wheel-hop decay times, then
 #: 5 decay times of the slowest pole
 AFTER_NODES = (400, 200)
@@ -297,8 +305,10 @@ def flight_statistics(
             car, kappa, S, om, lam0, lam2, ue, au, bu, dt, ETA_NODES, AFTER_NODES
         )
     lift = rate / (1.0 - change)
+    air = lift * flight
+    valid = jnp.isfinite(air) & (air >= 0) & (air < 1) & (change > -1) & (change < 0.5)
     return FlightStatistics(
-        airborne_fraction=lift * flight,
+        airborne_fraction=check(air, ~valid, OUTSIDE_MODEL),
         liftoff_rate=lift,
         upcrossing_rate=rate,
         touchdown_change=change,
