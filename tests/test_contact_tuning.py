@@ -39,7 +39,7 @@ from qcar_jax.ride._metrics import (
     static_sag,
 )
 from qcar_jax.ride._spectral import response_statistics
-from qcar_jax.ride._tuning import make_problem
+from qcar_jax.ride._tuning import make_problem, raise_if_infeasible
 
 #: the design that `tune(passenger, road_d spectrum, objective="comfort",
 #: max_liftoff_probability=0.03)` returns (k2 on the 0.25 m static sag limit, c2 where the
@@ -205,6 +205,24 @@ def test_liftoff_model_outside_its_range(road_d, tuned_car, eqx_raise):
     with pytest.raises(Exception, match="lift-off model does not apply"):
         jax.block_until_ready(airborne_fraction(tuned_car.replace(c2=1.0), sp))
     assert 0 < float(airborne_fraction(tuned_car, sp)) < 1
+
+
+def test_undefined_optimum_is_not_called_infeasible():
+    """An optimum where a constraint's metric is NaN (a model outside its range) is
+    reported as undefined, not as an infeasible limit to relax."""
+    problem = SimpleNamespace(names=("c2",), lo=np.array([0.2]), hi=np.array([5.0]))
+    res = SimpleNamespace(
+        satisfied=np.array([False]),
+        constraint_values=np.array([np.nan]),
+        constraint_limits=np.array([0.03]),
+        constraint_names=("liftoff_probability",),
+    )
+    with pytest.raises(QcarInputError, match="not defined at the optimum") as e:
+        raise_if_infeasible(res, problem)
+    assert "relax the limit" not in str(e.value)
+    res.constraint_values = np.array([0.05])
+    with pytest.raises(QcarInputError, match="infeasible constraint"):
+        raise_if_infeasible(res, problem)
 
 
 def test_cli_liftoff_limit_checked(tmp_path, capsys):

@@ -782,6 +782,12 @@ def raise_if_infeasible(res: TuningResult, problem: _Problem) -> None:
             for i, c in enumerate(res.constraint_names)
             if not sat[i]
         )
+        if not np.all(np.isfinite(vals)):  # the models are undefined there, not infeasible
+            raise QcarInputError(
+                f"the tuning's metrics are not defined at the optimum reached ({what}), tuning "
+                f"{','.join(problem.names)} within {bd} (e.g. the lift-off model on a nearly "
+                "undamped suspension, c2 -> 0); narrow the bounds"
+            )
         raise QcarInputError(
             f"infeasible constraint(s): {what}, tuning {','.join(problem.names)} within {bd}; "
             "relax the limit or widen the bounds"
