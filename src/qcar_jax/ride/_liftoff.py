@@ -89,7 +89,7 @@ from ..model._equations import require_equilibrium
 from ..model._linear import frequency_responses
 from ..model._roads import RoadSpectrum
 from ._metrics import edgeworth_level
-from ._spectral import ResponseStatistics, car_poles, log_nodes, response_statistics
+from ._spectral import ResponseStatistics, compliance_residues, log_nodes, response_statistics
 
 #: the tau grid spans this many ballistic flight times 2 E[eta] m1 / W
 TAU_SPAN = 4.0
@@ -235,8 +235,7 @@ def _touchdown_change(car, kappa, S, om, lam0, lam2, ue, au, bu, dt, eta_nodes, 
     t_end = dt * i_end
     force = car.k1 * jnp.where(jnp.arange(n_tau + 1)[None, :] < i_end[:, None], gap, 0.0)
     # delta(t) = Re sum_j r_j e^{p_j t} F_j, F_j = int e^{-p_j s} k1 g_u(s) ds (the flight)
-    p, _, da = car_poles(car, kappa)
-    r = (car.m2 * p**2 + car.c2 * p + car.k2) / jnp.polyval(da, p)
+    p, _, r = compliance_residues(car, kappa)
     w_tau = jnp.full(n_tau + 1, dt).at[0].multiply(0.5).at[-1].multiply(0.5)
     F = (force * w_tau) @ jnp.exp(-p[None, :] * tau[:, None])
     # lags: the wheel-hop pair's decay (the pole of largest modulus), then the slowest

@@ -153,6 +153,16 @@ def car_poles(car: QuarterCar, kappa=None):
     return p, a, da
 
 
+def compliance_residues(car: QuarterCar, kappa):
+    """(p, dp, g): the poles p_k of the linearised car (`car_poles`), det'(p_k), and the
+    residues g_k = (m2 p^2 + c2 p + k2) / det'(p_k) of its wheel compliance G(s) (tire
+    elongation per unit wheel force [m/N], `frequency_responses`): G(s) = sum g_k/(s - p_k),
+    so its impulse response is sum g_k e^{p_k t}."""
+    p, _, da = car_poles(car, kappa)
+    dp = jnp.polyval(da, p)
+    return p, dp, (car.m2 * p**2 + car.c2 * p + car.k2) / dp
+
+
 def _inner_ridge_integral(car, kappa, w1, wa, wb):
     """For each w1: int_wa^wb Hx(iw) Hx(-iw) [Re G(i(w1+w)) + Re G(i(w1-w))] dw.
 
@@ -161,12 +171,10 @@ def _inner_ridge_integral(car, kappa, w1, wa, wb):
     of products of three simple fractions in w, integrated exactly: int dw /
     (w - q) = log(wb - q) - log(wa - q) (no pole lies on the real axis).
     """
-    p, a, da = car_poles(car, kappa)
+    p, dp, g = compliance_residues(car, kappa)  # g: residues of G
     m1, m2, k2, c2 = car.m1, car.m2, car.k2, car.c2
     M = m1 + m2
-    dp = jnp.polyval(da, p)
     h = -(m1 * m2 * p**3 + M * c2 * p**2 + M * k2 * p) / dp  # residues of Hx
-    g = (m2 * p**2 + c2 * p + k2) / dp  # residues of G
     # Hx(iw) = sum_k A_k/(w - al_k), Hx(-iw) = sum_l B_l/(w - be_l); their product
     # S(w) = |Hx(iw)|^2 = sum_q c_q/(w - pi_q) over the 8 poles pi = (al, be)
     al, A_ = -1j * p, -1j * h
