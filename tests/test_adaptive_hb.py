@@ -58,10 +58,47 @@ def test_reduced_balance_is_the_full_balance(point):
 
 
 @pytest.mark.slow
-def test_fast_magnus_equals_magnus(point):
+@pytest.mark.parametrize("order", [4, 6])
+def test_fast_magnus_equals_magnus(point, order):
     p, c = point
     # same algorithm, products regrouped: rounding only (entries O(1..100))
-    np.testing.assert_allclose(monodromy(p, c, H, 64), magnus_monodromy(p, c, H, 64), atol=1e-11)
+    np.testing.assert_allclose(
+        monodromy(p, c, H, 32, order), magnus_monodromy(p, c, H, 32, order), atol=1e-11
+    )
+
+
+def test_magnus_orders_against_scipy_variational_equation(point):
+    """The balanced variational equation Phi' = A(tau) Phi along u1 = T c over one period,
+    integrated by SciPy DOP853 at rtol 1e-13 (independent): both Magnus methods converge
+    to it at their order (error ratios 2^4 = 16 and 2^6 = 64 per halved step), and the
+    default (order 6, 32 steps) is within 1e-8 of it."""
+    from scipy.integrate import solve_ivp
+
+    from qcar_jax.steady._floquet import first_order_matrix
+
+    p, c = point
+    n = 2 * H + 1
+    k = np.arange(1, H + 1)
+    c1 = np.asarray(c[:n])
+    sig = float(np.sqrt(p.kap / p.m1) / p.omega)
+    S = np.array([1.0, 1.0, sig, sig])
+    A_of = jax.jit(lambda u: first_order_matrix(p, u))
+
+    def rhs(tau, y):
+        u = c1[0] + c1[1 : H + 1] @ np.cos(k * tau) + c1[H + 1 :] @ np.sin(k * tau)
+        A = np.asarray(A_of(u)) * (S[None, :] / S[:, None])
+        return (A @ y.reshape(4, 4)).ravel()
+
+    ref = solve_ivp(rhs, (0.0, 2 * np.pi), np.eye(4).ravel(), "DOP853", rtol=1e-13, atol=1e-13)
+    Phi = ref.y[:, -1].reshape(4, 4)
+    scale = np.max(np.abs(Phi))
+    err = {
+        (q, m): np.max(np.abs(np.asarray(monodromy(p, c, H, m, q)) - Phi)) / scale
+        for q, m in [(4, 16), (4, 32), (6, 32), (6, 64)]
+    }
+    assert 10.0 < err[4, 16] / err[4, 32] < 25.0, err
+    assert 40.0 < err[6, 32] / err[6, 64] < 100.0, err
+    assert err[6, 32] < 1e-8, err
 
 
 @pytest.mark.slow
@@ -126,3 +163,39 @@ def test_presolve_start_gives_the_same_orbit(passenger):
     np.testing.assert_array_equal(np.asarray(rb.stability.stable), np.asarray(ra.stability.stable))
     it_a, it_b = np.asarray(ra.stats.iterations), np.asarray(rb.stats.iterations)
     assert np.max(it_b) <= 2 and np.sum(it_b) < np.sum(it_a), (it_a, it_b)
+
+
+@pytest.mark.slow  # the staged sweep program and a plain vmapped one (~15 s)
+def test_staged_newton_equals_one_uninterrupted_run(passenger):
+    """`exact_sweep` runs Newton in stages (`NEWTON_STAGES`: every point 2 iterations, the
+    rest in sub-batches): on the lightly damped car (c2 = 50) through the body-mode folds,
+    where points need 2 to 40 iterations, every point's coefficients, flags and iteration
+    count equal those of one uninterrupted Newton run per point (a plain vmap of
+    `solve_level` from the same linear start) to rounding."""
+    from qcar_jax.steady._sweep import NEWTON_STAGES, exact_sweep
+
+    car = passenger.replace(c2=50.0)
+    om = np.linspace(6.0, 9.5, 64)
+    hb = HarmonicBalance(max_harmonics=16)  # no escalation: the first level alone
+    r = exact_sweep(car, om, 0.01, harmonics=16, method=hb, guess_order=1)
+
+    @jax.jit
+    @jax.vmap
+    def plain(w):
+        p = scaled_point(car, w, 0.01)
+        c0 = to_vec(linear_guess(car, w, 0.01, harmonics=16), p.scale)
+        return hb.solve_level(car, w, 0.01, c0, 16)[0]
+
+    ref = plain(jnp.asarray(om))
+    it = np.asarray(ref.stats.iterations)
+    assert it.max() > NEWTON_STAGES[0][0] and np.sum(it > NEWTON_STAGES[0][0]) > 8  # staged
+    np.testing.assert_array_equal(np.asarray(r.stats.iterations), it)
+    np.testing.assert_array_equal(np.asarray(r.converged), np.asarray(ref.converged))
+    np.testing.assert_array_equal(np.asarray(r.escaped), np.asarray(ref.escaped))
+    conv = np.asarray(ref.converged)
+    assert conv.sum() > 32
+    for a, b in [(r.harmonics.cos, ref.harmonics.cos), (r.harmonics.sin, ref.harmonics.sin)]:
+        np.testing.assert_allclose(np.asarray(a)[conv], np.asarray(b)[conv], rtol=0, atol=1e-16)
+    np.testing.assert_allclose(
+        np.asarray(r.max_floquet)[conv], np.asarray(ref.max_floquet)[conv], rtol=1e-13
+    )

@@ -20,14 +20,18 @@ __all__ = ["assign_rows", "batched_program", "call_padded", "to_host"]
 _CACHE: dict = {}
 
 
-def batched_program(key: Hashable, make: Callable[[], Callable], mesh: jax.sharding.Mesh):
+def batched_program(
+    key: Hashable, make: Callable[[], Callable], mesh: jax.sharding.Mesh, *, per_row: bool = True
+):
     """``jit(shard_map(vmap(make())))`` over the mesh's one axis, built once per (``key``,
-    devices) and cached for the process (``make`` is called only on a miss)."""
+    devices) and cached for the process (``make`` is called only on a miss).
+    ``per_row=False``: ``make()`` is already a function of a batch of rows (each device's
+    block), used as it is."""
     axis = mesh.axis_names[0]
-    full = (key, tuple(d.id for d in mesh.devices.flat))
+    full = (key, tuple(d.id for d in mesh.devices.flat), per_row)
     fn = _CACHE.get(full)
     if fn is None:
-        one = jax.vmap(make())
+        one = jax.vmap(make()) if per_row else make()
         fn = jax.jit(
             jax.shard_map(one, mesh=mesh, in_specs=P(axis), out_specs=P(axis), check_vma=False)
         )

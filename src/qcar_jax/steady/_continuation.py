@@ -295,7 +295,9 @@ def _branch(car, z0: float, pts, H: int, method: HarmonicBalance) -> Branch:
         sel = np.flatnonzero(Hs == Hh)
         cs = jnp.asarray(np.stack([pts[i][0][:-1] for i in sel]))
         maxf[sel] = np.asarray(
-            _floquet(car, z0, cs, jnp.asarray(ws[sel]), Hh, method.floquet_steps)
+            _floquet(
+                car, z0, cs, jnp.asarray(ws[sel]), Hh, method.floquet_steps, method.floquet_order
+            )
         )
         h = jax.vmap(lambda c, Hh=Hh: pad_harmonics(from_vec(c, Hh, scale), H))(cs)
         harm.append((sel, jax.tree.map(np.asarray, h)))
@@ -320,12 +322,12 @@ def _branch(car, z0: float, pts, H: int, method: HarmonicBalance) -> Branch:
     )
 
 
-@functools.partial(jax.jit, static_argnums=(4, 5))
-def _floquet(car, z0, cs, ws, Hh: int, steps: int):
+@functools.partial(jax.jit, static_argnums=(4, 5, 6))
+def _floquet(car, z0, cs, ws, Hh: int, steps: int, order: int):
     """Largest Floquet multiplier modulus of the HB orbits cs (Hh harmonics) at ws."""
 
     def maxf(c, w):
-        Phi = monodromy(scaled_point(car, w, z0), c, Hh, steps)
+        Phi = monodromy(scaled_point(car, w, z0), c, Hh, steps, order)
         return jnp.max(jnp.abs(jnp.linalg.eigvals(Phi)))
 
     return jax.vmap(maxf)(cs, ws)

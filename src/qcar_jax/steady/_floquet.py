@@ -1,9 +1,11 @@
 """Floquet multipliers of a periodic orbit: the monodromy matrix by the Magnus method.
 
 The variational equation of the z0-scaled equations (`._scaled`) along an orbit, for the
-state (u1, u2, u1', u2'), is integrated over one period by the fourth-order Magnus
-method (two Gauss points per step, matrix exponentials), which is exact for mu1 = 0 and
-agrees with the shooting monodromy to ~1e-9 at 64 steps. Matrix products only (no LAPACK
+state (u1, u2, u1', u2'), is integrated over one period by the sixth-order Magnus
+method (three Gauss points per step, matrix exponentials; the fourth-order method with two
+points is kept as an option), which is exact for mu1 = 0; at the default 32 steps the
+largest multiplier is within ~4e-10 of a 2048-step run (the fourth-order method needed 64
+steps for ~1e-9). Matrix products only (no LAPACK
 call) except the eigenvalues of `floquet_multipliers`.
 
 Unilateral contact: the tire force is continuous at lift-off and touchdown (u1 = gap), only
@@ -56,19 +58,29 @@ def expm(A, max_squarings: int = 16):
     return jax.lax.fori_loop(0, max_squarings, square, E)
 
 
-def magnus_gauss_matrices(p: ScaledPoint, c, H: int, steps: int):
-    """(h, A1, A2): the step 2 pi / ``steps`` and the balanced first-order matrices
-    S^-1 A S (``(steps, 4, 4)`` each) at the two Gauss points of every step along the HB
-    orbit c (H harmonics), S = diag(1, 1, sigma, sigma), sigma = sqrt(kappa/m1)/omega.
-    The one sampling of the variational equation behind both Magnus monodromies."""
+#: Gauss-Legendre nodes on [0, 1] of the Magnus methods, by order
+GAUSS_NODES = {
+    4: (0.5 - np.sqrt(3.0) / 6.0, 0.5 + np.sqrt(3.0) / 6.0),
+    6: (0.5 - np.sqrt(15.0) / 10.0, 0.5, 0.5 + np.sqrt(15.0) / 10.0),
+}
+
+
+def magnus_gauss_matrices(p: ScaledPoint, c, H: int, steps: int, order: int = 6):
+    """(h, [A_1, ..]): the step 2 pi / ``steps`` and the balanced first-order matrices
+    S^-1 A S (``(steps, 4, 4)`` each) at the Gauss points (`GAUSS_NODES`: two for
+    ``order`` 4, three for 6) of every step along the HB orbit c (H harmonics), S =
+    diag(1, 1, sigma, sigma), sigma = sqrt(kappa/m1)/omega. The one sampling of the
+    variational equation behind both Magnus monodromies."""
+    if order not in GAUSS_NODES:
+        raise ValueError(f"floquet_order must be 4 or 6, got {order}")
     h = 2.0 * np.pi / steps
-    g = np.array([0.5 - np.sqrt(3.0) / 6.0, 0.5 + np.sqrt(3.0) / 6.0])
-    taus = (np.arange(steps)[:, None] + g[None, :]) * h  # (steps, 2)
+    g = np.array(GAUSS_NODES[order])
+    taus = (np.arange(steps)[:, None] + g[None, :]) * h  # (steps, nodes)
     k = np.arange(1, H + 1)
     Tg = np.concatenate(
         [np.ones(taus.shape + (1,)), np.cos(taus[..., None] * k), np.sin(taus[..., None] * k)], -1
     )
-    u1 = jnp.asarray(Tg) @ c[: 2 * H + 1]  # (steps, 2)
+    u1 = jnp.asarray(Tg) @ c[: 2 * H + 1]  # (steps, nodes)
     sig = jnp.sqrt(p.kap / p.m1) / p.omega
     S = jnp.array([1.0, 1.0, 1.0, 1.0]).at[2:].set(sig)
     bal = S[None, :] / S[:, None]  # S^-1 A S
@@ -76,17 +88,41 @@ def magnus_gauss_matrices(p: ScaledPoint, c, H: int, steps: int):
     def Ab(u):
         return first_order_matrix(p, u) * bal
 
-    return h, jax.vmap(Ab)(u1[:, 0]), jax.vmap(Ab)(u1[:, 1])
+    return h, [jax.vmap(Ab)(u1[:, j]) for j in range(len(g))]
 
 
-def magnus_monodromy(p: ScaledPoint, c, H: int, steps: int):
-    """Monodromy matrix along the HB orbit c (fourth-order Magnus, ``steps`` steps),
-    returned in the balanced variables (u1, u2, u1'/sigma, u2'/sigma), sigma =
+def magnus_exponent(h, A, matmul=jnp.matmul):
+    """The Magnus exponent Omega of one step of length h from the matrices ``A`` at its
+    Gauss points (`magnus_gauss_matrices`; ``matmul`` multiplies them, any layout).
+
+    Order 4 (two points): Omega = h/2 (A1 + A2) + sqrt(3)/12 h^2 [A2, A1].
+    Order 6 (three points; Blanes, Casas & Ros, BIT 40 (2000), and Blanes et al., Phys.
+    Rep. 470 (2009), eq. (253)): a1 = h A2, a2 = sqrt(15) h/3 (A3 - A1), a3 = 10 h/3
+    (A3 - 2 A2 + A1), C1 = [a1, a2], C2 = -1/60 [a1, 2 a3 + C1], Omega = a1 + a3/12 +
+    1/240 [-20 a1 - a3 + C1, a2 + C2]."""
+
+    def comm(a, b):
+        return matmul(a, b) - matmul(b, a)
+
+    if len(A) == 2:
+        A1, A2 = A
+        return 0.5 * h * (A1 + A2) + (np.sqrt(3.0) / 12.0) * h**2 * comm(A2, A1)
+    A1, A2, A3 = A
+    a1 = h * A2
+    a2 = (np.sqrt(15.0) * h / 3.0) * (A3 - A1)
+    a3 = (10.0 * h / 3.0) * (A3 - 2.0 * A2 + A1)
+    C1 = comm(a1, a2)
+    C2 = -(1.0 / 60.0) * comm(a1, 2.0 * a3 + C1)
+    return a1 + a3 / 12.0 + (1.0 / 240.0) * comm(-20.0 * a1 - a3 + C1, a2 + C2)
+
+
+def magnus_monodromy(p: ScaledPoint, c, H: int, steps: int, order: int = 6):
+    """Monodromy matrix along the HB orbit c (Magnus of ``order`` 4 or 6, ``steps``
+    steps), returned in the balanced variables (u1, u2, u1'/sigma, u2'/sigma), sigma =
     sqrt(kappa/m1)/omega: a similarity transform, so its eigenvalues are the Floquet
     multipliers, and the exponentials need few squarings."""
-    h, A1, A2 = magnus_gauss_matrices(p, c, H, steps)
-    Om = 0.5 * h * (A1 + A2) + (np.sqrt(3.0) / 12.0) * h**2 * (A2 @ A1 - A1 @ A2)
-    E = expm(Om)
+    h, A = magnus_gauss_matrices(p, c, H, steps, order)
+    E = expm(magnus_exponent(h, A))
     return jax.lax.associative_scan(lambda a, b: b @ a, E)[-1]
 
 

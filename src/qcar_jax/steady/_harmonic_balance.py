@@ -65,9 +65,11 @@ class HarmonicBalance(AbstractPeriodicMethod):
     docs/sweeps.md, "Performance", for what it buys and costs in compilation).
 
     Floquet multipliers: the variational equation along the HB orbit is
-    integrated by the fourth-order Magnus method (two Gauss points per step,
-    ``floquet_steps`` steps per period, a power of two, matrix exponentials), which is
-    exact for mu1 = 0 and agrees with the shooting monodromy to ~1e-9 at 64 steps.
+    integrated by the Magnus method of ``floquet_order`` 6 (three Gauss points per step;
+    4: two), ``floquet_steps`` steps per period (a power of two), matrix exponentials;
+    exact for mu1 = 0. At the default (order 6, 32 steps) the largest multiplier is
+    within ~4e-10 of a 2048-step run on the passenger sweep (order 4 needs 64 steps
+    for ~1e-9, at 1.4x the cost).
     """
 
     harmonics: int = eqx.field(static=True, default=16)
@@ -75,7 +77,8 @@ class HarmonicBalance(AbstractPeriodicMethod):
     tol: float = eqx.field(static=True, default=1e-12)
     max_iter: int = eqx.field(static=True, default=40)
     tail_tol: float = eqx.field(static=True, default=1e-11)
-    floquet_steps: int = eqx.field(static=True, default=64)
+    floquet_steps: int = eqx.field(static=True, default=32)
+    floquet_order: int = eqx.field(static=True, default=6)
     max_harmonics: int = eqx.field(static=True, default=64)
     presolve: int = eqx.field(static=True, default=0)
 
@@ -106,13 +109,19 @@ class HarmonicBalance(AbstractPeriodicMethod):
         Newton converged but the tail is too large (worth doubling the harmonics).
         ``presolve``: Newton starts from the `presolved` solution (the first level of
         `exact_sweep`)."""
-        H, Hl = harmonics, self.hb_size(harmonics)
+        Hl = self.hb_size(harmonics)
         p = scaled_point(car, omega, z0)
         if presolve:
             c_guess = self.presolved(p, c_guess, Hl, lapack)
         c, ok, dn, it, left = hb_newton(p, c_guess, Hl, self, lapack)
+        return self.finish_level(p, z0, c, ok, dn, it, left, harmonics, lapack)
+
+    def finish_level(self, p, z0, c, ok, dn, it, left, harmonics: int, lapack=True):
+        """(`SteadyState`, c, more) of the Newton result c at hb_size(harmonics) (see
+        `solve_level`): the tail check, the monodromy and the flags."""
+        Hl = self.hb_size(harmonics)
         tail = tail_ok(c, Hl, self.tail_tol)
-        res = self.result(p, z0, c, Hl, H, ok & tail, dn, it, left, lapack)
+        res = self.result(p, z0, c, Hl, harmonics, ok & tail, dn, it, left, lapack)
         return res, c, ok & ~tail & jnp.all(jnp.isfinite(c))
 
     def presolved(self, p, c_guess, Hl: int, lapack=True):
@@ -130,7 +139,7 @@ class HarmonicBalance(AbstractPeriodicMethod):
 
     def result(self, p, z0, c, Hl: int, H: int, conv, dn, it, left, lapack=True):
         """The `SteadyState` (H reported harmonics) of the HB coefficients c (Hl)."""
-        Phi = monodromy(p, c, Hl, self.floquet_steps)
+        Phi = monodromy(p, c, Hl, self.floquet_steps, self.floquet_order)
         harm = pad_harmonics(from_vec(c, Hl, p.scale), H)
         T = jnp.asarray(hb_ops(Hl, self.n_samples(Hl))[0])
         u1s = T @ c[: 2 * Hl + 1]
@@ -344,10 +353,40 @@ def reduced_system(p: ScaledPoint, H: int, N: int):
 QUADRATIC_BELOW = 1e-5
 
 
-def hb_newton(p: ScaledPoint, c0, H: int, hb: HarmonicBalance, lapack: bool = True):
+def newton_converged(c, dn):
+    """Newton's verdict on its last iterate c with last step (or predicted error) dn."""
+    return (dn < 1e-10) & jnp.all(jnp.isfinite(c))
+
+
+class NewtonState(eqx.Module):
+    """Where a (possibly interrupted) `hb_newton` stands, per point: ``it`` iterations
+    done, ``dn`` the last step (or its predicted error), ``left`` an iterate left the
+    potential well, ``pending``: stopped by the call's iteration cap (not converged, not
+    failed, below ``max_iter``), so a later call can go on from here."""
+
+    it: jnp.ndarray
+    dn: jnp.ndarray
+    left: jnp.ndarray
+    pending: jnp.ndarray
+
+
+def hb_newton(
+    p: ScaledPoint,
+    c0,
+    H: int,
+    hb: HarmonicBalance,
+    lapack: bool = True,
+    *,
+    state: NewtonState | None = None,
+    cap=None,
+):
     """Newton on the HB equations from c0 (reduced to the tire channel, the same steps as
     on both channels); returns (c, Newton converged, step size, iterations, left: an
-    iterate left the tire potential well). No tail check (`tail_ok`).
+    iterate left the tire potential well). No tail check (`tail_ok`). With ``cap``
+    (iterations, may be traced) it returns (c, ok, `NewtonState`) and stops at ``cap``
+    iterations in all; ``state`` goes on from an earlier capped call (``c0`` its c): the
+    iterates are those of one uninterrupted run (`exact_sweep` runs the few points that
+    need many iterations in small batches this way).
 
     Converged: a step below ``hb.tol``, or a step dn_k below `QUADRATIC_BELOW` (after at
     least one earlier step) whose predicted error C dn_k^2, C = max(1, dn_k / dn_{k-1}^2),
@@ -357,13 +396,14 @@ def hb_newton(p: ScaledPoint, c0, H: int, hb: HarmonicBalance, lapack: bool = Tr
     n = 2 * H + 1
     residual, jacobian, u2_of = reduced_system(p, H, N)
     T = jnp.asarray(hb_ops(H, N)[0])
+    limit = hb.max_iter if cap is None else jnp.minimum(cap, hb.max_iter)
 
     def outside(c):
         u1 = T @ c[:n]
         return jnp.any(jnp.where(p.mus > 0, u1 < p.usad, u1 > p.usad))
 
     def cond(s):
-        return (~s[3]) & (s[1] < hb.max_iter)
+        return (~s[3]) & (s[1] < limit)
 
     def body(s):
         c, it, dn_prev, _, left = s
@@ -384,11 +424,17 @@ def hb_newton(p: ScaledPoint, c0, H: int, hb: HarmonicBalance, lapack: bool = Tr
         dn_out = jnp.where(ok, jnp.where(quad & (dn >= hb.tol), C * dn**2, dn), jnp.inf)
         return c, it + 1, dn_out, (dn < hb.tol) | quad | ~ok, left
 
-    v = functools.partial(varying, like=p.omega)
-    init = (c0, v(jnp.array(0)), v(jnp.array(jnp.inf)), v(jnp.array(False)), v(jnp.array(False)))
-    c, it, dn, _, left = jax.lax.while_loop(cond, body, init)
-    ok = (dn < 1e-10) & jnp.all(jnp.isfinite(c))
-    return c, ok, dn, it, left
+    if state is None:
+        v = functools.partial(varying, like=p.omega)
+        init = (c0, v(jnp.array(0)), v(jnp.array(jnp.inf)), v(jnp.array(False)))
+        init = init + (v(jnp.array(False)),)
+    else:
+        init = (c0, state.it, state.dn, ~state.pending, state.left)
+    c, it, dn, done, left = jax.lax.while_loop(cond, body, init)
+    ok = newton_converged(c, dn)
+    if cap is None:
+        return c, ok, dn, it, left
+    return c, ok, NewtonState(it, dn, left, ~done & (it < hb.max_iter))
 
 
 def hb_solve(p: ScaledPoint, c0, H: int, hb: HarmonicBalance, lapack: bool = True):

@@ -1,7 +1,7 @@
 """The Magnus monodromy of `._floquet` arranged for batches: vectorised small products.
 
-`monodromy` gives the same matrix as `._floquet.magnus_monodromy` (fourth-order Magnus, two
-Gauss points per step, ``steps`` exponentials; balanced variables), to rounding, at a
+`monodromy` gives the same matrix as `._floquet.magnus_monodromy` (sixth- or fourth-order
+Magnus, Gauss points per step, ``steps`` exponentials; balanced variables), to rounding, at a
 fraction of the cost in batched sweeps (8x measured on 1000 points): the 4 x 4 products
 are broadcast multiply-adds on arrays whose trailing axes are the steps (and, under
 ``vmap``, the batch), which XLA:CPU vectorises, instead of many tiny matrix products;
@@ -17,9 +17,8 @@ import math
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from ._floquet import magnus_gauss_matrices
+from ._floquet import magnus_exponent, magnus_gauss_matrices
 from ._scaled import ScaledPoint
 
 #: 1 / k! for the degree-12 Taylor polynomial of the exponential
@@ -66,13 +65,11 @@ def product_unrolled(E):
     return E[:, :, 0]
 
 
-def monodromy(p: ScaledPoint, c, H: int, steps: int):
+def monodromy(p: ScaledPoint, c, H: int, steps: int, order: int = 6):
     """Monodromy matrix along the HB orbit c (H harmonics), balanced variables: the same
-    as `magnus_monodromy` (see there); ``steps`` a power of two."""
+    as `magnus_monodromy` (see there); ``steps`` a power of two, ``order`` 4 or 6."""
     if steps & (steps - 1):
         raise ValueError(f"floquet_steps must be a power of two, got {steps}")
-    h, A1, A2 = magnus_gauss_matrices(p, c, H, steps)
-    A1, A2 = jnp.moveaxis(A1, 0, -1), jnp.moveaxis(A2, 0, -1)  # (4, 4, steps)
-    comm = matmul_unrolled(A2, A1) - matmul_unrolled(A1, A2)
-    Om = 0.5 * h * (A1 + A2) + (np.sqrt(3.0) / 12.0) * h**2 * comm
-    return product_unrolled(expm_unrolled(Om))
+    h, A = magnus_gauss_matrices(p, c, H, steps, order)
+    A = [jnp.moveaxis(a, 0, -1) for a in A]  # (4, 4, steps)
+    return product_unrolled(expm_unrolled(magnus_exponent(h, A, matmul_unrolled)))

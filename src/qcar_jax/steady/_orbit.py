@@ -60,8 +60,16 @@ class AbstractPeriodicMethod(AbstractSteadyStateMethod):
         return self.solve(car, omega, z0, c0, H)[0]
 
 
-def start_guess(car: QuarterCar, omega, z0, H: int, order: int) -> Harmonics:
-    """Closed-form start of order ``order`` (1: the linear response), H harmonics [m]."""
+def start_guess(car: QuarterCar, omega, z0, H: int, order) -> Harmonics:
+    """Closed-form start of order ``order`` (1: the linear response), H harmonics [m];
+    ``"auto"``: the order-3 closed form where its validity checks pass (``valid``), else
+    the linear response (the default of `exact_sweep`: Newton then needs one iteration
+    less at most points, and starts where it did before wherever the series fails)."""
+    if order == "auto":
+        r = asymptotic_steady_state(car, omega, z0, order=3)
+        lin = linear_guess(car, omega, z0, harmonics=H)
+        h3 = pad_harmonics(r.harmonics, H)
+        return jax.tree.map(lambda a, b: jnp.where(r.valid, a, b), h3, lin)
     if order > 1:
         h = asymptotic_steady_state(car, omega, z0, order=order).harmonics
         return pad_harmonics(h, H)

@@ -28,10 +28,11 @@ from .._progress import Progress
 from ..model._car import PARAM_NAMES, QuarterCar
 from ._batches import assign_rows, batched_program, call_padded
 from ._contact_sweep import shoot_flights, split_contact_method
-from ._harmonic_balance import HarmonicBalance, resize_vec
+from ._harmonic_balance import HarmonicBalance, hb_newton, newton_converged, resize_vec
 from ._orbit import AbstractPeriodicMethod, start_vector
 from ._periodic import periodic_method
 from ._result import SteadyState
+from ._scaled import scaled_point
 
 __all__ = ["exact_sweep", "sweep_mesh"]
 
@@ -66,13 +67,71 @@ def _point_fn(
             c0 = start_vector(car, omega, z0, None, H_hb, guess_order)
         else:
             c0 = c_prev
-        if isinstance(method, HarmonicBalance):
-            m = method.at_level(method.hb_size(H) if level is None else level)
-            return m.solve_level(car, omega, z0, c0, H, lapack=lapack, presolve=level is None)
+        if isinstance(method, HarmonicBalance):  # an escalation level (else `_staged_fn`)
+            return method.at_level(level).solve_level(car, omega, z0, c0, H, lapack=lapack)
         res = method.solve(car, omega, z0, c0, H, lapack=lapack)[0]
         return res, c0, jnp.zeros((), dtype=bool)
 
     return one
+
+
+#: Newton in stages (`_staged_fn`): (iteration cap, batch divisor). All points of a block
+#: get the first cap; those still iterating go on in sub-batches of block / divisor rows
+#: up to the next cap, and so on (None: ``max_iter``). A ``vmap`` while-loop runs as long
+#: as its slowest member, so the few points that need many iterations (near folds and
+#: resonances) no longer hold the whole batch (measured in docs/sweeps.md, "Performance").
+NEWTON_STAGES = ((2, 1), (None, 8))
+
+
+def _staged_fn(method: HarmonicBalance, H: int, H_hb: int, guess_order, lapack, contact):
+    """The first-truncation program of a harmonic-balance sweep on a block of rows:
+    (`SteadyState`, coefficients, more) as `_point_fn`, with Newton in `NEWTON_STAGES`
+    (the iterates are those of one uninterrupted Newton run per point)."""
+    Hl = method.hb_size(H)
+
+    def point(row):
+        car = QuarterCar(*(row[i] for i in range(7)), contact=contact)
+        return car, row[7], row[8], scaled_point(car, row[7], row[8])
+
+    def start(row):
+        car, omega, z0, p = point(row)
+        c0 = start_vector(car, omega, z0, None, H_hb, guess_order)
+        return method.presolved(p, c0, Hl, lapack) if method.presolve else c0
+
+    def newton(row, c, st, cap):
+        return hb_newton(point(row)[3], c, Hl, method, lapack, state=st, cap=cap)
+
+    def finish(row, c, st):
+        _, _, z0, p = point(row)
+        ok = newton_converged(c, st.dn)
+        return method.finish_level(p, z0, c, ok, st.dn, st.it, st.left, H, lapack)
+
+    def stage(rows, c, st, cap, size):
+        def todo(st):
+            return st.pending & (st.it < cap)
+
+        def body(carry):
+            c, st = carry
+            m = todo(st)
+            idx = jnp.nonzero(m, size=size, fill_value=jnp.argmax(m))[0]
+            sub = jax.tree.map(lambda a: a[idx], st)
+            cn, _, sn = jax.vmap(lambda r, c0, s0: newton(r, c0, s0, cap))(rows[idx], c[idx], sub)
+            st = jax.tree.map(lambda a, b: a.at[idx].set(b), st, sn)
+            return c.at[idx].set(cn), st
+
+        return jax.lax.while_loop(lambda cs: jnp.any(todo(cs[1])), body, (c, st))
+
+    def batch(rows):
+        n = rows.shape[0]
+        c0 = jax.vmap(start)(rows)
+        cap0 = NEWTON_STAGES[0][0]
+        c, _, st = jax.vmap(lambda r, c0: newton(r, c0, None, cap0))(rows, c0)
+        for cap, div in NEWTON_STAGES[1:]:
+            cap = method.max_iter if cap is None else cap
+            c, st = stage(rows, c, st, cap, max(1, n // div))
+        return jax.vmap(finish)(rows, c, st)
+
+    return batch
 
 
 def _uses_lapack(mesh) -> bool:
@@ -87,6 +146,14 @@ def _compiled(
 ):
     lapack = _uses_lapack(mesh)
     key = ("sweep", repr(method), H, H_hb, guess_order, contact, level)
+    if level is None and isinstance(method, HarmonicBalance):
+        m = method.at_level(method.hb_size(H))
+        return batched_program(
+            key,
+            lambda: _staged_fn(m, H, H_hb, guess_order, lapack, contact),
+            mesh,
+            per_row=False,
+        )
     return batched_program(
         key, lambda: _point_fn(method, H, H_hb, guess_order, lapack, contact, level), mesh
     )
@@ -109,7 +176,7 @@ def exact_sweep(
     method=None,
     chunk_size: int = 2048,
     progress: bool | Progress | None = None,
-    guess_order: int = 1,
+    guess_order: int | str = "auto",
     mesh: jax.sharding.Mesh | None = None,
 ) -> SteadyState:
     """Exact periodic steady states for a batch of (vehicle, z0, omega).
@@ -127,6 +194,9 @@ def exact_sweep(
             of one fixed shape.
         progress: a progress bar on stderr: ``None`` = when stderr is a terminal and
             there is more than one chunk, ``True``/``False``, or a `Progress`.
+        guess_order: Newton's start: ``"auto"`` (default) the order-3 closed form where
+            its validity checks pass, else the linear response; an integer: the closed
+            form of that order everywhere (1: the linear response).
         mesh: device mesh (default all devices, `sweep_mesh`).
 
     Returns a `SteadyState` of NumPy arrays with the broadcast batch shape.
@@ -149,8 +219,9 @@ def exact_sweep(
     mesh = sweep_mesh() if mesh is None else mesh
     nd = mesh.devices.size
     chunk = _chunk_size(n, chunk_size, nd)
-    fn = _compiled(method, H, H_hb, int(guess_order), mesh, car.contact)
-    esc = (method, H, int(guess_order), mesh, car.contact)
+    go = guess_order if guess_order == "auto" else int(guess_order)
+    fn = _compiled(method, H, H_hb, go, mesh, car.contact)
+    esc = (method, H, go, mesh, car.contact)
     res = _run_chunks(X, fn, chunk, esc, shoot, progress)
     return jax.tree.map(lambda a: a.reshape(shape + a.shape[1:]), res)
 
