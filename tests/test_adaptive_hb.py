@@ -71,7 +71,7 @@ def test_magnus_orders_against_scipy_variational_equation(point):
     """The balanced variational equation Phi' = A(tau) Phi along u1 = T c over one period,
     integrated by SciPy DOP853 at rtol 1e-13 (independent): both Magnus methods converge
     to it at their order (error ratios 2^4 = 16 and 2^6 = 64 per halved step), and the
-    default (order 6, 32 steps) is within 1e-8 of it."""
+    default (order 6, 64 steps) is within 1e-9 of it, relative to the largest entry."""
     from scipy.integrate import solve_ivp
 
     from qcar_jax.steady._floquet import first_order_matrix
@@ -98,7 +98,7 @@ def test_magnus_orders_against_scipy_variational_equation(point):
     }
     assert 10.0 < err[4, 16] / err[4, 32] < 25.0, err
     assert 40.0 < err[6, 32] / err[6, 64] < 100.0, err
-    assert err[6, 32] < 1e-8, err
+    assert err[6, 64] < 1e-9 and err[6, 64] < 0.01 * err[4, 32], err
 
 
 @pytest.mark.slow
@@ -167,12 +167,12 @@ def test_presolve_start_gives_the_same_orbit(passenger):
 
 @pytest.mark.slow  # the staged sweep program and a plain vmapped one (~15 s)
 def test_staged_newton_equals_one_uninterrupted_run(passenger):
-    """`exact_sweep` runs Newton in stages (`NEWTON_STAGES`: every point 2 iterations, the
+    """`exact_sweep` runs Newton in stages (`NEWTON_PASSES`: every point 2 iterations, the
     rest in sub-batches): on the lightly damped car (c2 = 50) through the body-mode folds,
     where points need 2 to 40 iterations, every point's coefficients, flags and iteration
     count equal those of one uninterrupted Newton run per point (a plain vmap of
     `solve_level` from the same linear start) to rounding."""
-    from qcar_jax.steady._sweep import NEWTON_STAGES, exact_sweep
+    from qcar_jax.steady._sweep import NEWTON_PASSES, exact_sweep
 
     car = passenger.replace(c2=50.0)
     om = np.linspace(6.0, 9.5, 64)
@@ -188,7 +188,7 @@ def test_staged_newton_equals_one_uninterrupted_run(passenger):
 
     ref = plain(jnp.asarray(om))
     it = np.asarray(ref.stats.iterations)
-    assert it.max() > NEWTON_STAGES[0][0] and np.sum(it > NEWTON_STAGES[0][0]) > 8  # staged
+    assert it.max() > NEWTON_PASSES[0] and np.sum(it > NEWTON_PASSES[0]) > 8  # staged
     np.testing.assert_array_equal(np.asarray(r.stats.iterations), it)
     np.testing.assert_array_equal(np.asarray(r.converged), np.asarray(ref.converged))
     np.testing.assert_array_equal(np.asarray(r.escaped), np.asarray(ref.escaped))

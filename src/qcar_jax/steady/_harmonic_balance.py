@@ -67,9 +67,9 @@ class HarmonicBalance(AbstractPeriodicMethod):
     Floquet multipliers: the variational equation along the HB orbit is
     integrated by the Magnus method of ``floquet_order`` 6 (three Gauss points per step;
     4: two), ``floquet_steps`` steps per period (a power of two), matrix exponentials;
-    exact for mu1 = 0. At the default (order 6, 32 steps) the largest multiplier is
-    within ~4e-10 of a 2048-step run on the passenger sweep (order 4 needs 64 steps
-    for ~1e-9, at 1.4x the cost).
+    exact for mu1 = 0. Against a 2048-step run, the largest multiplier at the default
+    (order 6, 64 steps) is within 3e-10 (passenger, c2 = 50, z0 = 1 cm) to 3e-9 (c2 =
+    300, z0 = 3 cm), where order 4 at 64 steps was off by 3e-7 and 3e-5.
     """
 
     harmonics: int = eqx.field(static=True, default=16)
@@ -77,7 +77,7 @@ class HarmonicBalance(AbstractPeriodicMethod):
     tol: float = eqx.field(static=True, default=1e-12)
     max_iter: int = eqx.field(static=True, default=40)
     tail_tol: float = eqx.field(static=True, default=1e-11)
-    floquet_steps: int = eqx.field(static=True, default=32)
+    floquet_steps: int = eqx.field(static=True, default=64)
     floquet_order: int = eqx.field(static=True, default=6)
     max_harmonics: int = eqx.field(static=True, default=64)
     presolve: int = eqx.field(static=True, default=0)

@@ -17,8 +17,9 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from ._floquet import magnus_exponent, magnus_gauss_matrices
+from ._floquet import magnus_gauss_matrices
 from ._scaled import ScaledPoint
 
 #: 1 / k! for the degree-12 Taylor polynomial of the exponential
@@ -65,11 +66,50 @@ def product_unrolled(E):
     return E[:, :, 0]
 
 
+def _comm(a, b):
+    return a @ b - b @ a
+
+
+def rank_one_exponent(h, A0, d, order: int = 6):
+    """The Magnus exponent of every step (4, 4, steps) for A(tau) = A0 + d(tau) E with
+    E = e_2 e_0^T (only the tire row's u1 entry varies along the orbit: the tangent tire
+    stiffness, `first_order_matrix`): ``d`` the variations at the Gauss points, a list of
+    (steps,) arrays. The commutators of `magnus_exponent` are then scalar multiples of a
+    few constant matrices, G = [A0, E], P = [A0, G], Q = [E, G] and their commutators,
+    formed once per orbit: Omega is a linear combination of 4 x 4 constant matrices with
+    per-step coefficients (the same matrix as `magnus_exponent`, to rounding)."""
+    E = jnp.zeros((4, 4), dtype=A0.dtype).at[2, 0].set(1.0)
+    G = _comm(A0, E)
+
+    def comb(terms):  # sum of coefficient (steps,) x constant matrix (4, 4) -> (4, 4, steps)
+        return sum(M[:, :, None] * k[None, None, :] for k, M in terms)
+
+    if order == 4:
+        d1, d2 = d
+        one = jnp.ones_like(d1)
+        return comb([(h * one, A0), (0.5 * h * (d1 + d2), E), (_S3 * h**2 * (d1 - d2), G)])
+    d1, d2, d3 = d
+    one = jnp.ones_like(d1)
+    P, Q = _comm(A0, G), _comm(E, G)
+    a2 = (np.sqrt(15.0) * h / 3.0) * (d3 - d1)
+    a3 = (10.0 * h / 3.0) * (d3 - 2.0 * d2 + d1)
+    # X = -20 a1 - a3 E + C1 on (A0, E, G); Y = a2 E + C2 on (E, G, P, Q) (`magnus_exponent`)
+    x = [(-20.0 * h * one, A0), (-20.0 * h * d2 - a3, E), (h * a2, G)]
+    y = [(a2, E), (-h * a3 / 30.0, G), (-(h**2) * a2 / 60.0, P), (-(h**2) * a2 * d2 / 60.0, Q)]
+    xy = [(kx * ky, _comm(Mx, My)) for kx, Mx in x for ky, My in y]
+    return comb([(h * one, A0), (h * d2 + a3 / 12.0, E)] + [(k / 240.0, M) for k, M in xy])
+
+
+_S3 = np.sqrt(3.0) / 12.0
+
+
 def monodromy(p: ScaledPoint, c, H: int, steps: int, order: int = 6):
     """Monodromy matrix along the HB orbit c (H harmonics), balanced variables: the same
-    as `magnus_monodromy` (see there); ``steps`` a power of two, ``order`` 4 or 6."""
+    as `magnus_monodromy` (see there), with the exponents of `rank_one_exponent`;
+    ``steps`` a power of two, ``order`` 4 or 6."""
     if steps & (steps - 1):
         raise ValueError(f"floquet_steps must be a power of two, got {steps}")
     h, A = magnus_gauss_matrices(p, c, H, steps, order)
-    A = [jnp.moveaxis(a, 0, -1) for a in A]  # (4, 4, steps)
-    return product_unrolled(expm_unrolled(magnus_exponent(h, A, matmul_unrolled)))
+    A0 = A[0][0].at[2, 0].set(0.0)  # the constant part (every entry but [2, 0])
+    Om = rank_one_exponent(h, A0, [a[:, 2, 0] for a in A], order)
+    return product_unrolled(expm_unrolled(Om))

@@ -28,7 +28,14 @@ from .._progress import Progress
 from ..model._car import PARAM_NAMES, QuarterCar
 from ._batches import assign_rows, batched_program, call_padded
 from ._contact_sweep import shoot_flights, split_contact_method
-from ._harmonic_balance import HarmonicBalance, hb_newton, newton_converged, resize_vec
+from ._harmonic_balance import (
+    HarmonicBalance,
+    NewtonState,
+    hb_newton,
+    newton_converged,
+    resize_vec,
+)
+from ._linear_solve import varying
 from ._orbit import AbstractPeriodicMethod, start_vector
 from ._periodic import periodic_method
 from ._result import SteadyState
@@ -75,19 +82,24 @@ def _point_fn(
     return one
 
 
-#: Newton in stages (`_staged_fn`): (iteration cap, batch divisor). All points of a block
-#: get the first cap; those still iterating go on in sub-batches of block / divisor rows
-#: up to the next cap, and so on (None: ``max_iter``). A ``vmap`` while-loop runs as long
-#: as its slowest member, so the few points that need many iterations (near folds and
-#: resonances) no longer hold the whole batch (measured in docs/sweeps.md, "Performance").
-NEWTON_STAGES = ((2, 1), (None, 8))
+#: Newton in rounds (`_staged_fn`): the iteration cap of each pass over a block of rows,
+#: None = ``max_iter``; every round works on `ROUND_DIVISOR`-th of the block. A ``vmap``
+#: while-loop runs as long as its slowest member, so the few points that need many
+#: iterations (near folds and resonances) no longer hold the whole batch (measured in
+#: docs/sweeps.md, "Performance").
+NEWTON_PASSES = (2, None)
+ROUND_DIVISOR = 8
 
 
 def _staged_fn(method: HarmonicBalance, H: int, H_hb: int, guess_order, lapack, contact):
-    """The first-truncation program of a harmonic-balance sweep on a block of rows:
-    (`SteadyState`, coefficients, more) as `_point_fn`, with Newton in `NEWTON_STAGES`
-    (the iterates are those of one uninterrupted Newton run per point)."""
+    """The first-truncation program of a harmonic-balance sweep on a block of n rows:
+    (`SteadyState`, coefficients, more) as `_point_fn`, with Newton in rounds: each round
+    takes up to n / `ROUND_DIVISOR` points that still iterate below the pass's cap
+    (`NEWTON_PASSES`) and runs a vmapped Newton on them up to that cap; a pass ends when
+    no point is left below its cap. One Newton loop in the program (the cap is traced),
+    and the iterates are those of one uninterrupted Newton run per point."""
     Hl = method.hb_size(H)
+    caps = jnp.array([method.max_iter if c is None else c for c in NEWTON_PASSES])
 
     def point(row):
         car = QuarterCar(*(row[i] for i in range(7)), contact=contact)
@@ -99,36 +111,36 @@ def _staged_fn(method: HarmonicBalance, H: int, H_hb: int, guess_order, lapack, 
         return method.presolved(p, c0, Hl, lapack) if method.presolve else c0
 
     def newton(row, c, st, cap):
-        return hb_newton(point(row)[3], c, Hl, method, lapack, state=st, cap=cap)
+        return hb_newton(point(row)[3], c, Hl, method, lapack, state=st, cap=cap)[::2]
 
     def finish(row, c, st):
         _, _, z0, p = point(row)
         ok = newton_converged(c, st.dn)
         return method.finish_level(p, z0, c, ok, st.dn, st.it, st.left, H, lapack)
 
-    def stage(rows, c, st, cap, size):
-        def todo(st):
-            return st.pending & (st.it < cap)
-
-        def body(carry):
-            c, st = carry
-            m = todo(st)
-            idx = jnp.nonzero(m, size=size, fill_value=jnp.argmax(m))[0]
-            sub = jax.tree.map(lambda a: a[idx], st)
-            cn, _, sn = jax.vmap(lambda r, c0, s0: newton(r, c0, s0, cap))(rows[idx], c[idx], sub)
-            st = jax.tree.map(lambda a, b: a.at[idx].set(b), st, sn)
-            return c.at[idx].set(cn), st
-
-        return jax.lax.while_loop(lambda cs: jnp.any(todo(cs[1])), body, (c, st))
-
     def batch(rows):
         n = rows.shape[0]
+        size = max(1, n // ROUND_DIVISOR)
         c0 = jax.vmap(start)(rows)
-        cap0 = NEWTON_STAGES[0][0]
-        c, _, st = jax.vmap(lambda r, c0: newton(r, c0, None, cap0))(rows, c0)
-        for cap, div in NEWTON_STAGES[1:]:
-            cap = method.max_iter if cap is None else cap
-            c, st = stage(rows, c, st, cap, max(1, n // div))
+        like = rows[:, 7]
+        st = NewtonState(
+            varying(jnp.zeros(n, int), like),
+            varying(jnp.full(n, jnp.inf), like),
+            varying(jnp.zeros(n, bool), like),
+            varying(jnp.ones(n, bool), like),
+        )
+
+        def body(carry):
+            c, st, k = carry
+            cap = caps[k]
+            m = st.pending & (st.it < cap)
+            idx = jnp.nonzero(m, size=size, fill_value=jnp.argmax(m))[0]
+            sub = jax.tree.map(lambda a: a[idx], st)
+            cn, sn = jax.vmap(lambda r, c, s: newton(r, c, s, cap))(rows[idx], c[idx], sub)
+            st = jax.tree.map(lambda a, b: a.at[idx].set(b), st, sn)
+            return c.at[idx].set(cn), st, k + jnp.where(jnp.any(m), 0, 1)
+
+        c, st, _ = jax.lax.while_loop(lambda cs: cs[2] < len(NEWTON_PASSES), body, (c0, st, 0))
         return jax.vmap(finish)(rows, c, st)
 
     return batch
