@@ -71,7 +71,7 @@ def test_magnus_orders_against_scipy_variational_equation(point):
     """The balanced variational equation Phi' = A(tau) Phi along u1 = T c over one period,
     integrated by SciPy DOP853 at rtol 1e-13 (independent): both Magnus methods converge
     to it at their order (error ratios 2^4 = 16 and 2^6 = 64 per halved step), and the
-    default (order 6, 64 steps) is within 1e-9 of it, relative to the largest entry."""
+    default (order 6, 32 steps) is within 1e-8 of it, relative to the largest entry."""
     from scipy.integrate import solve_ivp
 
     from qcar_jax.steady._floquet import first_order_matrix
@@ -98,7 +98,7 @@ def test_magnus_orders_against_scipy_variational_equation(point):
     }
     assert 10.0 < err[4, 16] / err[4, 32] < 25.0, err
     assert 40.0 < err[6, 32] / err[6, 64] < 100.0, err
-    assert err[6, 64] < 1e-9 and err[6, 64] < 0.01 * err[4, 32], err
+    assert err[6, 32] < 1e-8 and err[6, 32] < 0.01 * err[4, 32], err
 
 
 @pytest.mark.slow

@@ -3,9 +3,10 @@
 The variational equation of the z0-scaled equations (`._scaled`) along an orbit, for the
 state (u1, u2, u1', u2'), is integrated over one period by the sixth-order Magnus
 method (three Gauss points per step, matrix exponentials; the fourth-order method with two
-points is kept as an option), which is exact for mu1 = 0; at the default 64 steps the
-largest multiplier is within 3e-10 to 3e-9 of a 2048-step run on lightly damped cars,
-where the fourth-order method at 64 steps was off by 3e-7 to 3e-5. Matrix products only (no LAPACK
+points is kept as an option), which is exact for mu1 = 0; at the default 32 steps the
+largest multiplier is within 4e-10 to 2e-7 of a 2048-step run (passenger to a lightly
+damped car at 3 cm), where the fourth-order method at 64 steps was off by 1e-9 to 3e-5
+(`HarmonicBalance` gives the figures). Matrix products only (no LAPACK
 call) except the eigenvalues of `floquet_multipliers`.
 
 Unilateral contact: the tire force is continuous at lift-off and touchdown (u1 = gap), only

@@ -68,8 +68,10 @@ class HarmonicBalance(AbstractPeriodicMethod):
     integrated by the Magnus method of ``floquet_order`` 6 (three Gauss points per step;
     4: two), ``floquet_steps`` steps per period (a power of two), matrix exponentials;
     exact for mu1 = 0. Against a 2048-step run, the largest multiplier at the default
-    (order 6, 64 steps) is within 3e-10 (passenger, c2 = 50, z0 = 1 cm) to 3e-9 (c2 =
-    300, z0 = 3 cm), where order 4 at 64 steps was off by 3e-7 and 3e-5.
+    (order 6, 32 steps) is within 4e-10 (passenger), 2e-8 (c2 = 50, z0 = 1 cm) and 2e-7
+    (c2 = 300, z0 = 3 cm), where order 4 at 64 steps (the default before) was off by
+    1e-9, 3e-7 and 3e-5; the matrix entries are within 2e-6 to 1.6e-5 of the largest
+    entry (order 4 at 64 steps: 5e-7 to 7e-6; order 6 at 64 steps: 2e-8 to 9e-7).
     """
 
     harmonics: int = eqx.field(static=True, default=16)
@@ -77,7 +79,7 @@ class HarmonicBalance(AbstractPeriodicMethod):
     tol: float = eqx.field(static=True, default=1e-12)
     max_iter: int = eqx.field(static=True, default=40)
     tail_tol: float = eqx.field(static=True, default=1e-11)
-    floquet_steps: int = eqx.field(static=True, default=64)
+    floquet_steps: int = eqx.field(static=True, default=32)
     floquet_order: int = eqx.field(static=True, default=6)
     max_harmonics: int = eqx.field(static=True, default=64)
     presolve: int = eqx.field(static=True, default=0)

@@ -66,7 +66,7 @@ def start_guess(car: QuarterCar, omega, z0, H: int, order) -> Harmonics:
     the linear response (the default of `exact_sweep`: Newton then needs one iteration
     less at most points, and starts where it did before wherever the series fails)."""
     if order == "auto":
-        r = asymptotic_steady_state(car, omega, z0, order=3)
+        r = asymptotic_steady_state(car, omega, z0, order=3, tire_force=False)
         lin = linear_guess(car, omega, z0, harmonics=H)
         h3 = pad_harmonics(r.harmonics, H)
         return jax.tree.map(lambda a, b: jnp.where(r.valid, a, b), h3, lin)
