@@ -24,6 +24,10 @@ os.environ.setdefault("EQX_ON_ERROR", "nan")  # before Equinox is imported (see 
 # one BLAS thread per test process, as the qcar console script sets (src/qcar_entry.py): two
 # workers on two cores, and small solves that extra threads only slow down
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# CLI commands run in-process by the tests keep plain jax.jit: the on-disk executable cache
+# (qcar_jax._executables) would otherwise stay on for the rest of the worker's library tests;
+# test_sweep_cli.py checks it end to end in fresh processes
+os.environ.setdefault("QCAR_EXECUTABLE_CACHE", "off")
 
 import jax  # noqa: E402
 

@@ -43,9 +43,10 @@ LAZY_IMPORTS_ANYWHERE = (
     "diffrax",
     "qcar_jax.transient._simulate",
 )
-# In the CLI also JAX itself, in `setup_jax`: the option modules (cli/_cmd_*.py) import no
-# JAX, so `qcar --help` answers at once; the runners (cli/_run_*.py) import at module level.
-LAZY_IMPORTS_IN_CLI = ("jax",)
+# In the CLI also JAX itself, in `setup_jax`, with the on-disk executable cache it switches
+# on: the option modules (cli/_cmd_*.py) import no JAX, so `qcar --help` answers at once;
+# the runners (cli/_run_*.py) import at module level.
+LAZY_IMPORTS_IN_CLI = ("jax", "qcar_jax._executables")
 
 # Layer of each top-level part of the package (a lower layer never imports a higher one).
 LAYERS = {

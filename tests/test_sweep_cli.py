@@ -207,7 +207,7 @@ _CACHE_SCRIPT = textwrap.dedent(
 def test_repeated_sweep_does_not_compile_again(tmp_path):
     """The exact sweep program has no host callbacks, so JAX's persistent cache stores it
     (measured with the library default EQX_ON_ERROR, i.e. without the CLI entry's help)."""
-    env = dict(os.environ, QCAR_CACHE_DIR=str(tmp_path / "cache"))
+    env = dict(os.environ, QCAR_CACHE_DIR=str(tmp_path / "cache"), QCAR_EXECUTABLE_CACHE="off")
     env.pop("EQX_ON_ERROR", None)
     runs = []
     for i in range(2):
@@ -273,3 +273,34 @@ def test_continuation_bad_input(args, needle, capsys):
     assert rc == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], err
+
+
+@pytest.mark.slow
+def test_executable_cache_loads_the_sweep_without_tracing(tmp_path):
+    """`qcar sweep --method exact` through the on-disk executable cache
+    (`qcar_jax._executables`), in fresh processes: (a) without it (fills JAX's cache),
+    (b) with it (builds the executable, compiled afresh although JAX's cache holds the
+    program: an executable loaded from there serializes without its kernels), (c) with it
+    again (loads it: the file is not rewritten and the sweep program is not traced). The
+    three CSV files are the same byte for byte."""
+    env = dict(os.environ, QCAR_CACHE_DIR=str(tmp_path / "cache"), JAX_LOG_COMPILES="1")
+    env["EQX_ON_ERROR"] = "nan"  # as the qcar entry point sets it
+    args = ["sweep", "--method", "exact", "--omega", "2:150:64", "--quiet", "--out"]
+    exe_dir = tmp_path / "cache" / "executables"
+    logs, stamps = [], []
+    for i, mode in enumerate(["off", "on", "on"]):
+        p = subprocess.run(
+            [sys.executable, "-m", "qcar_jax.cli", *args, str(tmp_path / f"{i}.csv")],
+            env=dict(env, QCAR_EXECUTABLE_CACHE=mode),
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert p.returncode == 0, p.stderr[-2000:]
+        logs.append(p.stderr)
+        stamps.append({f.name: f.stat().st_mtime_ns for f in exe_dir.glob("*.exe")})
+    assert stamps[0] == {} and len(stamps[1]) == 1 and stamps[2] == stamps[1]
+    traced = [s.count("Finished tracing batch ") + s.count("Finished tracing flat ") for s in logs]
+    assert traced[0] >= 1 and traced[1] >= 1 and traced[2] == 0, traced
+    csv = [(tmp_path / f"{i}.csv").read_bytes() for i in range(3)]
+    assert csv[0] == csv[1] == csv[2]

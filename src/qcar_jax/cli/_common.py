@@ -58,7 +58,8 @@ def setup_jax() -> None:
     """Enable float64 and JAX's persistent compilation cache for the CLI.
 
     The cache lives in ``$QCAR_CACHE_DIR`` (default ``~/.cache/qcar_jax/jax``);
-    set ``QCAR_CACHE_DIR=off`` to disable it.
+    set ``QCAR_CACHE_DIR=off`` to disable it. Its ``executables`` folder keeps the
+    sweeps' compiled programs whole (`qcar_jax._executables`: no tracing when warm).
     """
     import jax
 
@@ -70,6 +71,10 @@ def setup_jax() -> None:
             jax.config.update("jax_compilation_cache_dir", cache)
             jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
             jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+            if os.environ.get("QCAR_EXECUTABLE_CACHE", "on").lower() not in ("off", "0"):
+                from .._executables import enable
+
+                enable(Path(cache) / "executables")
         except OSError:
             pass
 

@@ -15,14 +15,30 @@ from jax.experimental import multihost_utils
 from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 
-__all__ = ["assign_rows", "batched_program", "call_padded", "to_host"]
+from .. import _executables as executables
+
+__all__ = ["BatchedProgram", "assign_rows", "batched_program", "call_padded", "to_host"]
 
 _CACHE: dict = {}
 
 
+class BatchedProgram:
+    """A sweep's batched program: ``jit(shard_map(...))``, or through the on-disk
+    executable cache when the CLI enabled it (`qcar_jax._executables`, no tracing in a
+    warm process)."""
+
+    def __init__(self, key: Hashable, fn: Callable):
+        self.key, self.fn, self.jitted = key, fn, jax.jit(fn)
+
+    def __call__(self, *args):
+        if executables.enabled():
+            return executables.call(("batched", self.key), self.fn, args)
+        return self.jitted(*args)
+
+
 def batched_program(
     key: Hashable, make: Callable[[], Callable], mesh: jax.sharding.Mesh, *, per_row: bool = True
-):
+) -> BatchedProgram:
     """``jit(shard_map(vmap(make())))`` over the mesh's one axis, built once per (``key``,
     devices) and cached for the process (``make`` is called only on a miss).
     ``per_row=False``: ``make()`` is already a function of a batch of rows (each device's
@@ -32,9 +48,10 @@ def batched_program(
     fn = _CACHE.get(full)
     if fn is None:
         one = jax.vmap(make()) if per_row else make()
-        fn = jax.jit(
-            jax.shard_map(one, mesh=mesh, in_specs=P(axis), out_specs=P(axis), check_vma=False)
+        sharded = jax.shard_map(
+            one, mesh=mesh, in_specs=P(axis), out_specs=P(axis), check_vma=False
         )
+        fn = BatchedProgram(full, sharded)
         _CACHE[full] = fn
     return fn
 

@@ -1,0 +1,157 @@
+"""Compiled programs kept on disk between processes: the warm start of the `qcar` CLI.
+
+JAX's persistent compilation cache saves XLA's compilation but not the tracing and
+lowering that come before it, about 1.2 s for the harmonic-balance sweep program at every
+`qcar sweep`. When `enable` is called (the CLI does, beside JAX's cache), `call` keeps each
+compiled program as a serialized executable, keyed by the program's key, the shapes,
+dtypes and shardings of its arguments, the devices, the versions of jax, jaxlib and
+equinox, the CPU, and a digest of every source file of this package (any change of the
+code builds it again). A later process loads it and runs it without tracing.
+
+The program's outputs travel as a flat list; their PyTree structure is rebuilt from a
+pickled skeleton of the output (the PyTree with placeholder leaves), because pickled
+treedefs of Equinox modules do not unflatten. Files are written atomically
+(`atomic_write_bytes`); a file that does not load is ignored and rebuilt. Off by default:
+the library, the tests and multi-process runs (``jax.distributed``) use plain ``jax.jit``.
+Trust: a cache file is unpickled, so the directory must be the user's own (as for JAX's
+cache).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import pickle
+import platform
+from collections.abc import Callable, Hashable, Sequence
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+from jax.experimental.serialize_executable import deserialize_and_load, serialize
+
+from ._io import atomic_write_bytes
+
+__all__ = ["STATS", "call", "disable", "enable", "enabled"]
+
+_STATE: dict = {"dir": None}
+_LOADED: dict = {}
+#: executables ``loaded`` from disk and ``built`` (traced, compiled, stored) in this process
+STATS = {"loaded": 0, "built": 0}
+
+
+def enable(directory) -> None:
+    """Keep compiled programs in ``directory`` (created if missing)."""
+    path = Path(directory)
+    path.mkdir(parents=True, exist_ok=True)
+    _STATE["dir"] = path
+
+
+def disable() -> None:
+    """Back to plain ``jax.jit`` (programs already loaded in this process are dropped)."""
+    _STATE["dir"] = None
+    _LOADED.clear()
+
+
+def enabled() -> bool:
+    """Whether `call` uses the on-disk cache (enabled, and a single JAX process)."""
+    return _STATE["dir"] is not None and jax.process_count() == 1
+
+
+@functools.cache
+def _environment_digest() -> str:
+    """Digest of this package's source files and of what the executables depend on."""
+    import importlib.metadata as md
+
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parent
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    for dist in ("jax", "jaxlib", "equinox", "numpy"):
+        try:
+            h.update(f"{dist}={md.version(dist)}".encode())
+        except md.PackageNotFoundError:
+            h.update(dist.encode())
+    h.update(platform.machine().encode())
+    try:  # the CPU's instruction-set flags: XLA:CPU compiles for the host
+        flags = [ln for ln in Path("/proc/cpuinfo").read_text().splitlines() if "flags" in ln]
+        h.update((flags[0] if flags else "").encode())
+    except OSError:
+        pass
+    for var in ("EQX_ON_ERROR", "XLA_FLAGS"):
+        h.update(f"{var}={os.environ.get(var, '')}".encode())
+    return h.hexdigest()
+
+
+def _digest(key: Hashable, args: Sequence) -> str:
+    sig = tuple((a.shape, str(a.dtype), repr(a.sharding)) for a in args)
+    devices = tuple((d.platform, d.device_kind, d.id) for d in jax.devices())
+    x64 = bool(jax.config.jax_enable_x64)
+    text = repr((key, sig, devices, x64, _environment_digest()))
+    return hashlib.sha256(text.encode()).hexdigest()[:40]
+
+
+@functools.cache
+def _prepare_runtime() -> None:
+    """What a loaded executable needs of the process that tracing would have done: the
+    LAPACK kernels are bound on the first lowering of a LAPACK call (an executable run
+    without it crashes), so lower a tiny solve once."""
+    jax.jit(jnp.linalg.solve).lower(jnp.eye(2), jnp.ones(2))
+
+
+def _load(path: Path):
+    _prepare_runtime()
+    try:
+        payload, in_tree, out_tree, skeleton = pickle.loads(path.read_bytes())
+        compiled = deserialize_and_load(payload, in_tree, out_tree)
+        return compiled, jax.tree.structure(skeleton)
+    except Exception:  # noqa: BLE001 (a stale or broken file: build it again)
+        return None
+
+
+def _build(fn: Callable, args: Sequence, path: Path):
+    trees = []
+
+    def flat(*a):
+        leaves, tree = jax.tree.flatten(fn(*a))
+        trees.append(tree)
+        return leaves
+
+    lowered = jax.jit(flat).lower(*args)
+    # compiled afresh: an XLA:CPU executable that JAX's persistent cache loaded serializes
+    # without its kernels (loading it elsewhere fails: "Function ... not found")
+    previous = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    try:
+        compiled = lowered.compile()
+    finally:
+        jax.config.update("jax_enable_compilation_cache", previous)
+    tree = trees[0]
+    try:
+        payload, in_tree, out_tree = serialize(compiled)
+        skeleton = jax.tree.unflatten(tree, [0] * tree.num_leaves)
+        atomic_write_bytes(path, pickle.dumps((payload, in_tree, out_tree, skeleton)))
+    except Exception:  # noqa: BLE001 (not serializable or not writable: run it anyway)
+        pass
+    return compiled, tree
+
+
+def call(key: Hashable, fn: Callable, args: Sequence):
+    """``fn(*args)`` (``fn`` a pure function of JAX arrays, not jitted), compiled once per
+    key and argument signature: loaded from the cache directory when it holds the
+    program, else traced, compiled and stored there (see the module)."""
+    digest = _digest(key, args)
+    hit = _LOADED.get(digest)
+    if hit is None:
+        path = _STATE["dir"] / f"{digest}.exe"
+        hit = _load(path) if path.exists() else None
+        if hit is None:
+            hit = _build(fn, args, path)
+            STATS["built"] += 1
+        else:
+            STATS["loaded"] += 1
+        _LOADED[digest] = hit
+    compiled, tree = hit
+    return jax.tree.unflatten(tree, compiled(*args))
