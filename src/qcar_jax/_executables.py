@@ -33,6 +33,11 @@ from jax.experimental.serialize_executable import deserialize_and_load, serializ
 
 from ._io import atomic_write_bytes
 
+try:  # binds the LAPACK kernels (`_prepare_runtime`)
+    from jax._src.lax.linalg import initialize_lapack as _initialize_lapack
+except ImportError:  # pragma: no cover (a JAX without it: the fallback)
+    _initialize_lapack = None
+
 __all__ = ["STATS", "call", "disable", "enable", "enabled"]
 
 _STATE: dict = {"dir": None}
@@ -97,8 +102,12 @@ def _digest(key: Hashable, args: Sequence) -> str:
 def _prepare_runtime() -> None:
     """What a loaded executable needs of the process that tracing would have done: the
     LAPACK kernels are bound on the first lowering of a LAPACK call (an executable run
-    without it crashes), so lower a tiny solve once."""
-    jax.jit(jnp.linalg.solve).lower(jnp.eye(2), jnp.ones(2))
+    without it crashes). JAX's own call, as `jax.export` makes it before running a
+    deserialized CPU program; else (another JAX version) lower a tiny solve once."""
+    if _initialize_lapack is not None:
+        _initialize_lapack()
+    else:
+        jax.jit(jnp.linalg.solve).lower(jnp.eye(2), jnp.ones(2))
 
 
 def _load(path: Path):
