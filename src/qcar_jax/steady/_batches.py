@@ -16,10 +16,24 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from .. import _executables as executables
+from ..model._car import QuarterCar
 
-__all__ = ["BatchedProgram", "assign_rows", "batched_program", "call_padded", "to_host"]
+__all__ = [
+    "BatchedProgram",
+    "assign_rows",
+    "batched_program",
+    "call_padded",
+    "row_point",
+    "to_host",
+]
 
 _CACHE: dict = {}
+
+
+def row_point(row, contact: str = "bilateral"):
+    """(car, omega, z0) of one row of a sweep batch: the seven parameters (`PARAM_NAMES`
+    order), omega [rad/s], z0 [m]."""
+    return QuarterCar(*(row[i] for i in range(7)), contact=contact), row[7], row[8]
 
 
 class BatchedProgram:

@@ -37,7 +37,7 @@ import numpy as np
 
 from ..model._car import QuarterCar
 from ..model._equations import is_unilateral
-from ._batches import assign_rows, batched_program, call_padded
+from ._batches import assign_rows, batched_program, call_padded, row_point
 from ._contact_shooting import start_switches
 from ._orbit import start_vector
 from ._scaled import scaled_point, state_from_vec
@@ -77,13 +77,9 @@ def batch_size(k: int, nd: int) -> int:
     return int(math.ceil(size / nd) * nd)
 
 
-def _car(row, contact):
-    return QuarterCar(*(row[i] for i in range(7)), contact=contact)
-
-
 def _start_fn(H_hb: int, max_flights: int, guess_order: int, contact: str):
     def one(row, c):
-        car, omega, z0 = _car(row, contact), row[7], row[8]
+        car, omega, z0 = row_point(row, contact)
         p = scaled_point(car, omega, z0)
         finite = jnp.all(jnp.isfinite(c))
         c = jnp.where(finite, c, start_vector(car, omega, z0, None, H_hb, guess_order))
@@ -95,7 +91,7 @@ def _start_fn(H_hb: int, max_flights: int, guess_order: int, contact: str):
 
 def _round_fn(sh: Shooting, H: int, H_hb: int, contact: str, lapack: bool):
     def one(row, w, s, fly0, k, many):
-        car, omega, z0 = _car(row, contact), row[7], row[8]
+        car, omega, z0 = row_point(row, contact)
         p = scaled_point(car, omega, z0)
         res, _, it = contact_result(p, z0, w, s, fly0, k, many, H, H_hb, sh, lapack)
         return res, it

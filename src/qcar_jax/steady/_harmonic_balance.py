@@ -371,6 +371,14 @@ class NewtonState(eqx.Module):
     left: jnp.ndarray
     pending: jnp.ndarray
 
+    @classmethod
+    def start(cls, like) -> NewtonState:
+        """Before the first iteration, shaped like ``like`` (and data-dependent on it,
+        `varying`: loop carries inside ``jax.shard_map``)."""
+        v = functools.partial(varying, like=like)
+        zero = jnp.zeros(jnp.shape(like), int)
+        return cls(v(zero), v(jnp.full(zero.shape, jnp.inf)), v(zero < 0), v(zero == 0))
+
 
 def hb_newton(
     p: ScaledPoint,
@@ -426,12 +434,8 @@ def hb_newton(
         dn_out = jnp.where(ok, jnp.where(quad & (dn >= hb.tol), C * dn**2, dn), jnp.inf)
         return c, it + 1, dn_out, (dn < hb.tol) | quad | ~ok, left
 
-    if state is None:
-        v = functools.partial(varying, like=p.omega)
-        init = (c0, v(jnp.array(0)), v(jnp.array(jnp.inf)), v(jnp.array(False)))
-        init = init + (v(jnp.array(False)),)
-    else:
-        init = (c0, state.it, state.dn, ~state.pending, state.left)
+    state = NewtonState.start(p.omega) if state is None else state
+    init = (c0, state.it, state.dn, ~state.pending, state.left)
     c, it, dn, done, left = jax.lax.while_loop(cond, body, init)
     ok = newton_converged(c, dn)
     if cap is None:

@@ -66,6 +66,10 @@ def product_unrolled(E):
     return E[:, :, 0]
 
 
+#: the order-4 commutator coefficient sqrt(3) / 12 (`magnus_exponent`)
+_S3 = np.sqrt(3.0) / 12.0
+
+
 def _comm(a, b):
     return a @ b - b @ a
 
@@ -98,9 +102,6 @@ def rank_one_exponent(h, A0, d, order: int = 6):
     y = [(a2, E), (-h * a3 / 30.0, G), (-(h**2) * a2 / 60.0, P), (-(h**2) * a2 * d2 / 60.0, Q)]
     xy = [(kx * ky, _comm(Mx, My)) for kx, Mx in x for ky, My in y]
     return comb([(h * one, A0), (h * d2 + a3 / 12.0, E)] + [(k / 240.0, M) for k, M in xy])
-
-
-_S3 = np.sqrt(3.0) / 12.0
 
 
 def monodromy(p: ScaledPoint, c, H: int, steps: int, order: int = 6):

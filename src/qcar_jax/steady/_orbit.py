@@ -69,7 +69,7 @@ def start_guess(car: QuarterCar, omega, z0, H: int, order) -> Harmonics:
         r = asymptotic_steady_state(car, omega, z0, order=3, tire_force=False)
         lin = linear_guess(car, omega, z0, harmonics=H)
         h3 = pad_harmonics(r.harmonics, H)
-        return jax.tree.map(lambda a, b: jnp.where(r.valid, a, b), h3, lin)
+        return where_result(r.valid, h3, lin)
     if order > 1:
         h = asymptotic_steady_state(car, omega, z0, order=order).harmonics
         return pad_harmonics(h, H)

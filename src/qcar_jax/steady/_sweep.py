@@ -26,7 +26,7 @@ import numpy as np
 
 from .._progress import Progress
 from ..model._car import PARAM_NAMES, QuarterCar
-from ._batches import assign_rows, batched_program, call_padded
+from ._batches import assign_rows, batched_program, call_padded, row_point
 from ._contact_sweep import shoot_flights, split_contact_method
 from ._harmonic_balance import (
     HarmonicBalance,
@@ -35,7 +35,6 @@ from ._harmonic_balance import (
     newton_converged,
     resize_vec,
 )
-from ._linear_solve import varying
 from ._orbit import AbstractPeriodicMethod, start_vector
 from ._periodic import periodic_method
 from ._result import SteadyState
@@ -68,8 +67,7 @@ def _point_fn(
     tail asks for more harmonics (always False for `Shooting`)."""
 
     def one(row, c_prev=None):
-        car = QuarterCar(*(row[i] for i in range(7)), contact=contact)
-        omega, z0 = row[7], row[8]
+        car, omega, z0 = row_point(row, contact)
         if c_prev is None:
             c0 = start_vector(car, omega, z0, None, H_hb, guess_order)
         else:
@@ -102,13 +100,13 @@ def _staged_fn(method: HarmonicBalance, H: int, H_hb: int, guess_order, lapack, 
     caps = jnp.array([method.max_iter if c is None else c for c in NEWTON_PASSES])
 
     def point(row):
-        car = QuarterCar(*(row[i] for i in range(7)), contact=contact)
-        return car, row[7], row[8], scaled_point(car, row[7], row[8])
+        car, omega, z0 = row_point(row, contact)
+        return car, omega, z0, scaled_point(car, omega, z0)
 
-    def start(row):
+    def start(row):  # `presolved` returns c0 itself unless ``method.presolve`` is set
         car, omega, z0, p = point(row)
         c0 = start_vector(car, omega, z0, None, H_hb, guess_order)
-        return method.presolved(p, c0, Hl, lapack) if method.presolve else c0
+        return method.presolved(p, c0, Hl, lapack)
 
     def newton(row, c, st, cap):
         return hb_newton(point(row)[3], c, Hl, method, lapack, state=st, cap=cap)[::2]
@@ -122,13 +120,7 @@ def _staged_fn(method: HarmonicBalance, H: int, H_hb: int, guess_order, lapack, 
         n = rows.shape[0]
         size = max(1, n // ROUND_DIVISOR)
         c0 = jax.vmap(start)(rows)
-        like = rows[:, 7]
-        st = NewtonState(
-            varying(jnp.zeros(n, int), like),
-            varying(jnp.full(n, jnp.inf), like),
-            varying(jnp.zeros(n, bool), like),
-            varying(jnp.ones(n, bool), like),
-        )
+        st = NewtonState.start(rows[:, 7])
 
         def body(carry):
             c, st, k = carry
