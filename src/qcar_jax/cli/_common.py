@@ -54,6 +54,11 @@ def deferred(module: str):
     return func
 
 
+def _switched_off(value: str) -> bool:
+    """An environment switch set to off (``off``, ``none``, ``0`` or empty)."""
+    return value.lower() in ("off", "none", "0", "")
+
+
 def setup_jax() -> None:
     """Enable float64 and JAX's persistent compilation cache for the CLI.
 
@@ -65,13 +70,13 @@ def setup_jax() -> None:
 
     jax.config.update("jax_enable_x64", True)
     cache = os.environ.get("QCAR_CACHE_DIR", str(Path.home() / ".cache" / "qcar_jax" / "jax"))
-    if cache.lower() not in ("off", "none", "0", ""):
+    if not _switched_off(cache):
         try:
             Path(cache).mkdir(parents=True, exist_ok=True)
             jax.config.update("jax_compilation_cache_dir", cache)
             jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
             jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
-            if os.environ.get("QCAR_EXECUTABLE_CACHE", "on").lower() not in ("off", "0"):
+            if not _switched_off(os.environ.get("QCAR_EXECUTABLE_CACHE", "on")):
                 from .._executables import enable
 
                 enable(Path(cache) / "executables")
