@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def as_float_array(x) -> jax.Array:
@@ -19,6 +20,8 @@ def as_float_array(x) -> jax.Array:
     a Python float and an array of the same value share one jit cache entry.
     Use as ``eqx.field(converter=as_float_array)`` and at public boundaries.
     """
+    if isinstance(x, (int, float)):  # a host number: placed without a compiled conversion
+        return jax.device_put(np.asarray(x, dtype=jax.dtypes.canonicalize_dtype(float)))
     return jnp.asarray(x, dtype=float)
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from pathlib import Path
+from types import SimpleNamespace
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -146,11 +147,11 @@ class QuarterCar(eqx.Module):
     @property
     def weight(self):
         """Total static load W = (m1 + m2) g [N]."""
-        return (self.m1 + self.m2) * self.g
+        return _weight(self)
 
     def equilibrium_discriminant(self):
         """k1^2 - 4 mu1 W [N^2/m^2]; a static equilibrium exists iff it is >= 0."""
-        return self.k1**2 - 4.0 * self.mu1 * self.weight
+        return _discriminant(self)
 
     def equilibrium_exists(self):
         """True where a static equilibrium exists: k1^2 >= 4 mu1 W, i.e. mu1 <= `mu1_limit`."""
@@ -158,7 +159,7 @@ class QuarterCar(eqx.Module):
 
     def mu1_limit(self):
         """The largest mu1 with a static equilibrium, k1^2 / (4 W) [N/m^2]."""
-        return self.k1**2 / (4.0 * self.weight)
+        return _mu1_limit(self)
 
     def static_equilibrium(self):
         """Exact static equilibrium ``(x1s, x2s, kappa)``; pure (no check, no callback).
@@ -221,6 +222,20 @@ class QuarterCar(eqx.Module):
         return jnp.sqrt(lam[0]), jnp.sqrt(lam[1])
 
 
+# the static-load formulas once, for the fields of a `QuarterCar` (JAX) and for the NumPy
+# values that `validate` checks on the host (no JAX dispatch: nothing to compile)
+def _weight(p):
+    return (p.m1 + p.m2) * p.g
+
+
+def _discriminant(p):
+    return p.k1**2 - 4.0 * p.mu1 * _weight(p)
+
+
+def _mu1_limit(p):
+    return p.k1**2 / (4.0 * _weight(p))
+
+
 def validate(car: QuarterCar) -> QuarterCar:
     """Check concrete (host) parameter values; raise `QcarInputError` naming the bad one.
 
@@ -238,9 +253,9 @@ def validate(car: QuarterCar) -> QuarterCar:
             raise QcarInputError(f"parameter {k} = {_fmt(d[k])} must be positive")
     if np.any(d["c2"] < 0):
         raise QcarInputError(f"parameter c2 = {_fmt(d['c2'])} must be non-negative")
-    ok = np.asarray(car.equilibrium_exists())
-    if not np.all(ok):
-        lim = np.asarray(car.mu1_limit())
+    host = SimpleNamespace(**d)
+    if not np.all(_discriminant(host) >= 0):
+        lim = _mu1_limit(host)
         raise QcarInputError(
             f"no static equilibrium: k1^2 < 4 mu1 (m1+m2) g for mu1 = {_fmt(d['mu1'])}; "
             f"the tire cannot carry the weight. mu1 must be <= k1^2/(4 (m1+m2) g) = {_fmt(lim)}"

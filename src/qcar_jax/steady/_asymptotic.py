@@ -761,6 +761,17 @@ def _steady_state_jit(
     )
 
 
+def closed_form_start(car, omega, z0, *, order: int, diagnostics: bool):
+    """The order-``order`` closed form about the equilibrium at default tolerances, without
+    the entry-point check: the start of an exact solve inside a larger program, whose
+    caller has validated ``car`` on the host (`validate`). No host callback, so the
+    program stays cacheable in any ``EQX_ON_ERROR`` mode."""
+    tols = (DEFAULT_TOL, DEFAULT_ESCAPE_TOL, DEFAULT_RESONANCE_TOL)
+    static = car.static_equilibrium()
+    outputs = (bool(diagnostics), False, False)
+    return _steady_state(car, omega, z0, order, "equilibrium", *tols, static, outputs=outputs)
+
+
 #: points per chunk of `asymptotic_sweep` (intermediates stay in cache)
 SWEEP_CHUNK = 16384
 

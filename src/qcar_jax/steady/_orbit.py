@@ -16,7 +16,7 @@ import jax.numpy as jnp
 
 from .._checks import warn_if_float32
 from ..model._car import QuarterCar
-from ._asymptotic import asymptotic_steady_state
+from ._asymptotic import closed_form_start
 from ._contact_shooting import sampled_flight
 from ._floquet import floquet_multipliers
 from ._harmonics import Harmonics, pad_harmonics
@@ -66,12 +66,12 @@ def start_guess(car: QuarterCar, omega, z0, H: int, order) -> Harmonics:
     the linear response (the default of `exact_sweep`: Newton then needs one iteration
     less at most points, and starts where it did before wherever the series fails)."""
     if order == "auto":
-        r = asymptotic_steady_state(car, omega, z0, order=3, tire_force=False)
+        r = closed_form_start(car, omega, z0, order=3, diagnostics=True)
         lin = linear_guess(car, omega, z0, harmonics=H)
         h3 = pad_harmonics(r.harmonics, H)
         return where_result(r.valid, h3, lin)
     if order > 1:
-        h = asymptotic_steady_state(car, omega, z0, order=order).harmonics
+        h = closed_form_start(car, omega, z0, order=order, diagnostics=False).harmonics
         return pad_harmonics(h, H)
     return linear_guess(car, omega, z0, harmonics=H)
 
