@@ -28,6 +28,18 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # (qcar_jax._executables) would otherwise stay on for the rest of the worker's library tests;
 # test_sweep_cli.py checks it end to end in fresh processes
 os.environ.setdefault("QCAR_EXECUTABLE_CACHE", "off")
+# XLA:CPU's LLVM backend at optimisation level 0 for every program of the suite (and of the
+# CLI subprocesses it starts): the suite is dominated by compilation, which this makes
+# about 20 % shorter (225 -> 183 s for the quick suite on 2 cores, empty cache), while the
+# arithmetic is the same (results agree to the last bits, test_sweep_cli.py checks it on a
+# sweep against the library's default compilation). The CLI's own quick compilation of
+# small sweeps is then redundant, and off, so that in-process CLI calls leave the worker's
+# later sweeps on the same compiled programs.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+    ).strip()
+os.environ.setdefault("QCAR_QUICK_COMPILE_ROWS", "0")
 
 import jax  # noqa: E402
 

@@ -223,6 +223,9 @@ def test_repeated_sweep_does_not_compile_again(tmp_path):
     assert runs[0]["rc"] == runs[1]["rc"] == 0
     assert runs[0]["misses"] >= 1
     assert runs[1]["misses"] == 0 and runs[1]["hits"] >= 1, runs
+    # the sweep's own program among them (not only small host-side operations: a program
+    # with an Equinox check's callback, as once from the closed-form start, is never stored)
+    assert any(f.name.startswith("jit_batch-") for f in (tmp_path / "cache").iterdir())
     a = (tmp_path / "0.csv").read_text()
     assert a == (tmp_path / "1.csv").read_text()
 
@@ -282,16 +285,23 @@ def test_executable_cache_loads_the_sweep_without_tracing(tmp_path):
     (b) with it (builds the executable, compiled afresh although JAX's cache holds the
     program: an executable loaded from there serializes without its kernels), (c) with it
     again (loads it: the file is not rewritten and the sweep program is not traced). The
-    three CSV files are the same byte for byte."""
+    processes run as a user's do, outside the suite's XLA settings (conftest.py): (a)
+    compiles at XLA's full optimisation (``QCAR_QUICK_COMPILE_ROWS=0``), (b) and (c) at the
+    CLI's quick compilation of a small sweep (LLVM level 0). (b) and (c) are the same
+    byte for byte, and (a) agrees with them to rounding (1e-13 of each column's scale):
+    the same arithmetic, differently optimised."""
     env = dict(os.environ, QCAR_CACHE_DIR=str(tmp_path / "cache"), JAX_LOG_COMPILES="1")
     env["EQX_ON_ERROR"] = "nan"  # as the qcar entry point sets it
+    flags = env.get("XLA_FLAGS", "").replace("--xla_backend_optimization_level=0", "")
+    env["XLA_FLAGS"] = flags.strip()
+    quick = ["0", "4096", "4096"]
     args = ["sweep", "--method", "exact", "--omega", "2:150:64", "--quiet", "--out"]
     exe_dir = tmp_path / "cache" / "executables"
     logs, stamps = [], []
     for i, mode in enumerate(["off", "on", "on"]):
         p = subprocess.run(
             [sys.executable, "-m", "qcar_jax.cli", *args, str(tmp_path / f"{i}.csv")],
-            env=dict(env, QCAR_EXECUTABLE_CACHE=mode),
+            env=dict(env, QCAR_EXECUTABLE_CACHE=mode, QCAR_QUICK_COMPILE_ROWS=quick[i]),
             capture_output=True,
             text=True,
             timeout=600,
@@ -303,4 +313,9 @@ def test_executable_cache_loads_the_sweep_without_tracing(tmp_path):
     traced = [s.count("Finished tracing batch ") + s.count("Finished tracing flat ") for s in logs]
     assert traced[0] >= 1 and traced[1] >= 1 and traced[2] == 0, traced
     csv = [(tmp_path / f"{i}.csv").read_bytes() for i in range(3)]
-    assert csv[0] == csv[1] == csv[2]
+    assert csv[1] == csv[2]
+    full, fast = (np.genfromtxt(tmp_path / f"{i}.csv", delimiter=",", names=True) for i in (0, 1))
+    assert full.dtype.names == fast.dtype.names
+    for name in full.dtype.names:
+        scale = max(np.max(np.abs(full[name])), 1e-300)
+        np.testing.assert_allclose(fast[name], full[name], rtol=0, atol=1e-13 * scale)

@@ -38,9 +38,21 @@ try:  # binds the LAPACK kernels (`_prepare_runtime`)
 except ImportError:  # pragma: no cover (a JAX without it: the fallback)
     _initialize_lapack = None
 
-__all__ = ["STATS", "call", "disable", "enable", "enabled"]
+__all__ = [
+    "QUICK_OPTIONS",
+    "STATS",
+    "call",
+    "disable",
+    "enable",
+    "enabled",
+    "quick_compile",
+    "set_quick_compile",
+]
 
-_STATE: dict = {"dir": None}
+_STATE: dict = {"dir": None, "quick_rows": 0}
+#: XLA options of a program compiled for a short run (`quick_compile`): LLVM at
+#: optimisation level 0 (the same arithmetic; rounding may differ in the last bits)
+QUICK_OPTIONS = {"xla_backend_optimization_level": 0}
 _LOADED: dict = {}
 #: executables ``loaded`` from disk and ``built`` (traced, compiled, stored) in this process
 STATS = {"loaded": 0, "built": 0}
@@ -57,6 +69,19 @@ def disable() -> None:
     """Back to plain ``jax.jit`` (programs already loaded in this process are dropped)."""
     _STATE["dir"] = None
     _LOADED.clear()
+
+
+def set_quick_compile(max_rows: int) -> None:
+    """Compile a batched program at `QUICK_OPTIONS` when this process runs it on at most
+    ``max_rows`` rows in all (0: never, the library default). The CLI sets it: a sweep of
+    1000 points then compiles about 1.5 s faster and runs about 0.07 s slower (2 cores),
+    while large sweeps keep XLA's full optimisation."""
+    _STATE["quick_rows"] = int(max_rows)
+
+
+def quick_compile(rows: int) -> bool:
+    """Whether a program run on ``rows`` rows in all is compiled at `QUICK_OPTIONS`."""
+    return 0 < int(rows) <= _STATE["quick_rows"]
 
 
 def enabled() -> bool:
@@ -120,7 +145,7 @@ def _load(path: Path):
         return None
 
 
-def _build(fn: Callable, args: Sequence, path: Path):
+def _build(fn: Callable, args: Sequence, path: Path, options):
     trees = []
 
     def flat(*a):
@@ -134,7 +159,7 @@ def _build(fn: Callable, args: Sequence, path: Path):
     previous = jax.config.jax_enable_compilation_cache
     jax.config.update("jax_enable_compilation_cache", False)
     try:
-        compiled = lowered.compile()
+        compiled = lowered.compile(options)
     finally:
         jax.config.update("jax_enable_compilation_cache", previous)
     tree = trees[0]
@@ -147,17 +172,18 @@ def _build(fn: Callable, args: Sequence, path: Path):
     return compiled, tree
 
 
-def call(key: Hashable, fn: Callable, args: Sequence):
+def call(key: Hashable, fn: Callable, args: Sequence, compiler_options=None):
     """``fn(*args)`` (``fn`` a pure function of JAX arrays, not jitted), compiled once per
-    key and argument signature: loaded from the cache directory when it holds the
-    program, else traced, compiled and stored there (see the module)."""
-    digest = _digest(key, args)
+    key, argument signature and XLA ``compiler_options``: loaded from the cache directory
+    when it holds the program, else traced, compiled and stored there (see the module)."""
+    options = dict(compiler_options or {})
+    digest = _digest((key, sorted(options.items())), args)
     hit = _LOADED.get(digest)
     if hit is None:
         path = _STATE["dir"] / f"{digest}.exe"
         hit = _load(path) if path.exists() else None
         if hit is None:
-            hit = _build(fn, args, path)
+            hit = _build(fn, args, path, options or None)
             STATS["built"] += 1
         else:
             STATS["loaded"] += 1

@@ -59,6 +59,13 @@ def _switched_off(value: str) -> bool:
     return value.lower() in ("off", "none", "0", "")
 
 
+#: a sweep program run on at most this many points in one `qcar` process is compiled at
+#: LLVM optimisation level 0 (`qcar_jax._executables.set_quick_compile`): 1000 points
+#: compile about 1.5 s faster and run about 0.07 s slower on 2 cores.
+#: ``QCAR_QUICK_COMPILE_ROWS`` overrides it (0: always XLA's full optimisation)
+QUICK_COMPILE_ROWS = 4096
+
+
 def setup_jax() -> None:
     """Enable float64 and JAX's persistent compilation cache for the CLI.
 
@@ -68,7 +75,11 @@ def setup_jax() -> None:
     """
     import jax
 
+    from .._executables import set_quick_compile
+
     jax.config.update("jax_enable_x64", True)
+    rows = os.environ.get("QCAR_QUICK_COMPILE_ROWS", "")
+    set_quick_compile(int(rows) if rows.strip().isdigit() else QUICK_COMPILE_ROWS)
     cache = os.environ.get("QCAR_CACHE_DIR", str(Path.home() / ".cache" / "qcar_jax" / "jax"))
     if not _switched_off(cache):
         try:

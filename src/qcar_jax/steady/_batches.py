@@ -39,15 +39,23 @@ def row_point(row, contact: str = "bilateral"):
 class BatchedProgram:
     """A sweep's batched program: ``jit(shard_map(...))``, or through the on-disk
     executable cache when the CLI enabled it (`qcar_jax._executables`, no tracing in a
-    warm process)."""
+    warm process). ``rows``: how many rows this process will run through it in all; a
+    short run is compiled for compile time where the CLI asked for it
+    (`qcar_jax._executables.quick_compile`)."""
 
     def __init__(self, key: Hashable, fn: Callable):
-        self.key, self.fn, self.jitted = key, fn, jax.jit(fn)
+        self.key, self.fn = key, fn
+        self._jitted: dict = {}
 
-    def __call__(self, *args):
+    def __call__(self, *args, rows: int | None = None):
+        quick = executables.quick_compile(args[0].shape[0] if rows is None else rows)
+        options = executables.QUICK_OPTIONS if quick else None
         if executables.enabled():
-            return executables.call(("batched", self.key), self.fn, args)
-        return self.jitted(*args)
+            return executables.call(("batched", self.key), self.fn, args, options)
+        jitted = self._jitted.get(quick)
+        if jitted is None:
+            jitted = self._jitted[quick] = jax.jit(self.fn, compiler_options=options)
+        return jitted(*args)
 
 
 def batched_program(
@@ -77,10 +85,10 @@ def to_host(x) -> np.ndarray:
     return np.asarray(multihost_utils.process_allgather(x, tiled=True))
 
 
-def call_padded(fn, mesh: jax.sharding.Mesh, args: Sequence, size: int):
+def call_padded(fn: BatchedProgram, mesh: jax.sharding.Mesh, args: Sequence, size: int, rows=None):
     """``fn`` on NumPy ``args`` (k rows each) padded to ``size`` rows with the last row
     (which converges like it; discarded), sharded over ``mesh``; NumPy outputs cut to the
-    k rows given."""
+    k rows given. ``rows``: the rows ``fn`` runs in all (default ``size``: this call)."""
     k = np.asarray(args[0]).shape[0]
     sharding = NamedSharding(mesh, P(mesh.axis_names[0]))
     xs = []
@@ -88,7 +96,7 @@ def call_padded(fn, mesh: jax.sharding.Mesh, args: Sequence, size: int):
         a = np.asarray(a)
         a = np.concatenate([a, np.repeat(a[-1:], size - k, axis=0)], 0)
         xs.append(jax.make_array_from_callback(a.shape, sharding, lambda i, a=a: a[i]))
-    return jax.tree.map(lambda a: to_host(a)[:k], fn(*xs))
+    return jax.tree.map(lambda a: to_host(a)[:k], fn(*xs, rows=size if rows is None else rows))
 
 
 def assign_rows(a, idx, b) -> np.ndarray:

@@ -97,7 +97,7 @@ def _staged_fn(method: HarmonicBalance, H: int, H_hb: int, guess_order, lapack, 
     no point is left below its cap. One Newton loop in the program (the cap is traced),
     and the iterates are those of one uninterrupted Newton run per point."""
     Hl = method.hb_size(H)
-    caps = jnp.array([method.max_iter if c is None else c for c in NEWTON_PASSES])
+    caps = np.array([method.max_iter if c is None else c for c in NEWTON_PASSES])
 
     def point(row):
         car, omega, z0 = row_point(row, contact)
@@ -124,7 +124,7 @@ def _staged_fn(method: HarmonicBalance, H: int, H_hb: int, guess_order, lapack, 
 
         def body(carry):
             c, st, k = carry
-            cap = caps[k]
+            cap = jnp.asarray(caps)[k]
             m = st.pending & (st.it < cap)
             idx = jnp.nonzero(m, size=size, fill_value=jnp.argmax(m))[0]
             sub = jax.tree.map(lambda a: a[idx], st)
@@ -247,7 +247,7 @@ def _run_chunks(X: np.ndarray, fn, chunk: int, esc, shoot, progress) -> SteadySt
         for i in range(n_chunks):
             blk = X[i * chunk : (i + 1) * chunk]
             m = blk.shape[0]
-            out = call_padded(fn, mesh, [blk], chunk)
+            out = call_padded(fn, mesh, [blk], chunk, rows=n_chunks * chunk)
             out = _finish_chunk(esc, shoot, blk, out)
             if not _uses_lapack(mesh):
                 out = _host_floquet(out)
