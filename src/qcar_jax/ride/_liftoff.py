@@ -260,6 +260,7 @@ def _touchdown_change(car, kappa, S, om, lam0, lam2, ue, au, bu, dt, eta_nodes, 
     return w_eta @ ((after - intensity(m, md)) @ wt)
 
 
+@eqx.filter_jit  # one compiled program per call signature, also when called eagerly
 def flight_statistics(
     car: QuarterCar,
     spectrum: RoadSpectrum,

@@ -273,6 +273,7 @@ def _band_skew_integral(car: QuarterCar, kappa, W, fa, fb, *, skew_nodes: int):
     return 0.5 * jnp.sum(w1 * S1 * inner) * 2 * W / (2 * jnp.pi)
 
 
+@eqx.filter_jit  # one compiled program per call signature, also when called eagerly
 def response_statistics(
     car: QuarterCar,
     spectrum: RoadSpectrum,
