@@ -46,8 +46,14 @@ from ._spline import evaluate, natural_spline_second_derivatives
 
 def forward_derivatives(z: Callable, t):
     """(z(t), z'(t), z''(t)) of a scalar function ``z`` of time by nested
-    forward-mode differentiation (two `jax.jvp`): for roads defined by z alone."""
-    t = as_float_array(t)
+    forward-mode differentiation (two `jax.jvp`): for roads defined by z alone.
+    One compiled program per road type and shape of ``t`` (a road's displacement is
+    a bound method of an Equinox module: a PyTree), also when called eagerly."""
+    return _forward_derivatives(z, as_float_array(t))
+
+
+@eqx.filter_jit
+def _forward_derivatives(z: Callable, t):
     dz = lambda s: jax.jvp(z, (s,), (jnp.ones_like(s),))
     (z0, zd), (_, zdd) = jax.jvp(dz, (t,), (jnp.ones_like(t),))
     return z0, zd, zdd

@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 
 
+@jax.jit  # one compiled program per shape, also when called eagerly
 def natural_spline_second_derivatives(t, z, n_valid=None):
     """Second derivatives ``m`` (N,) at the knots of the natural cubic spline
     through the samples (t, z), each of shape (N,).
@@ -59,6 +60,7 @@ def cubic_value(z0, z1, m0, m1, h, a, b):
     return a * z0 + b * z1 + ((a**3 - a) * m0 + (b**3 - b) * m1) * h**2 / 6
 
 
+@jax.jit  # one compiled program per shape, also when called eagerly
 def evaluate(t, z, m, ts):
     """(z, z', z'') of the spline with knots ``t``, values ``z`` and second
     derivatives ``m`` at the times ``ts`` (any shape; outside [t_0, t_end] the end
