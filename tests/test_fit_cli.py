@@ -259,3 +259,38 @@ def test_initial_state_options_reach_fit(logs, capsys, monkeypatch, flags, expec
     monkeypatch.setattr(F, "fit", spy)
     rc, _, _ = _run(capsys, "fit", logs / "u.csv", *flags)
     assert rc == 130 and seen["fis"] == expected
+
+
+@pytest.mark.slow
+def test_executable_cache_serves_the_fit(logs, tmp_path):
+    """`qcar fit` through the on-disk executable cache (`qcar_jax._executables.filter_jit`),
+    in fresh processes as a user runs it: (a) without it, (b) building the fit's programs,
+    (c) loading them (no file rewritten, no fit program traced: each is traced as ``flat``
+    when built). The three JSON results hold the same estimates, standard errors and loss,
+    bit for bit: the same programs, compiled once."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, QCAR_CACHE_DIR=str(tmp_path / "cache"), JAX_LOG_COMPILES="1")
+    env["EQX_ON_ERROR"] = "nan"  # as the qcar entry point sets it
+    exe_dir = tmp_path / "cache" / "executables"
+    args = ["fit", str(logs / "a.csv"), "--init", "k1=2.6e5,k2=1.4e4,c2=1950,mu1=7e5", "--quiet"]
+    docs, traced, stamps = [], [], []
+    for i, mode in enumerate(["off", "on", "on"]):
+        out = tmp_path / f"{i}.json"
+        p = subprocess.run(
+            [sys.executable, "-m", "qcar_jax.cli", *args, "--out", str(out)],
+            env=dict(env, QCAR_EXECUTABLE_CACHE=mode),
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert p.returncode == 0, p.stderr[-2000:]
+        docs.append(json.loads(out.read_text()))
+        traced.append(p.stderr.count("Finished tracing flat "))
+        stamps.append({f.name: f.stat().st_mtime_ns for f in exe_dir.glob("*.exe")})
+    assert stamps[0] == {} and len(stamps[1]) >= 3 and stamps[2] == stamps[1], stamps
+    assert traced[0] == 0 and traced[1] == len(stamps[1]) and traced[2] == 0, traced
+    for key in ("params", "stderr", "loss"):
+        assert docs[0][key] == docs[1][key] == docs[2][key], key

@@ -13,6 +13,7 @@ pickled skeleton of the output (the PyTree with placeholder leaves), because pic
 treedefs of Equinox modules do not unflatten. Files are written atomically
 (`atomic_write_bytes`); a file that does not load is ignored and rebuilt. Off by default:
 the library, the tests and multi-process runs (``jax.distributed``) use plain ``jax.jit``.
+`filter_jit` does the same for functions of PyTrees (the fit's programs).
 Trust: a cache file is unpickled, so the directory must be the user's own (as for JAX's
 cache).
 """
@@ -27,10 +28,12 @@ import platform
 from collections.abc import Callable, Hashable, Sequence
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jax.experimental.serialize_executable import deserialize_and_load, serialize
 
+from ._arrays import is_concrete
 from ._io import atomic_write_bytes
 
 try:  # binds the LAPACK kernels (`_prepare_runtime`)
@@ -45,6 +48,7 @@ __all__ = [
     "disable",
     "enable",
     "enabled",
+    "filter_jit",
     "quick_compile",
     "set_quick_compile",
 ]
@@ -170,6 +174,37 @@ def _build(fn: Callable, args: Sequence, path: Path, options):
     except Exception:  # noqa: BLE001 (not serializable or not writable: run it anyway)
         pass
     return compiled, tree
+
+
+def filter_jit(fn: Callable) -> Callable:
+    """``eqx.filter_jit(fn)``, through the on-disk cache when `enabled` (the CLI).
+
+    The arguments' arrays are the program's inputs; everything else (Python numbers,
+    strings, static fields) keys it, as in ``eqx.filter_jit``. An argument whose static
+    part has no stable text (an object printed with its address) runs through
+    ``eqx.filter_jit`` alone, as does a call inside a trace. Outputs must be arrays (a
+    PyTree of them)."""
+    jitted = eqx.filter_jit(fn)
+    name = f"{fn.__module__}.{fn.__qualname__}"
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        if not enabled():
+            return jitted(*args, **kwargs)
+        dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
+        leaves, treedef = jax.tree.flatten(dynamic)
+        text = repr((treedef, jax.tree.leaves(static)))
+        if " at 0x" in text or not is_concrete(leaves):  # unstable key, or inside a trace
+            return jitted(*args, **kwargs)
+        leaves = [jnp.asarray(x) for x in leaves]
+
+        def flat(*xs):
+            a, k = eqx.combine(jax.tree.unflatten(treedef, xs), static)
+            return fn(*a, **k)
+
+        return call(("filter_jit", name, text), flat, leaves)
+
+    return wrapper
 
 
 def call(key: Hashable, fn: Callable, args: Sequence, compiler_options=None):

@@ -71,7 +71,8 @@ def setup_jax() -> None:
 
     The cache lives in ``$QCAR_CACHE_DIR`` (default ``~/.cache/qcar_jax/jax``);
     set ``QCAR_CACHE_DIR=off`` to disable it. Its ``executables`` folder keeps the
-    sweeps' compiled programs whole (`qcar_jax._executables`: no tracing when warm).
+    compiled programs of the sweeps and the fit whole (`qcar_jax._executables`: no
+    tracing when warm).
     """
     import jax
 

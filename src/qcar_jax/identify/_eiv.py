@@ -42,6 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._executables import filter_jit
 from ._grid_model import ground_velocity, rk4_interval, simulate_on_grid, stage_inputs
 from ._logs import model_channels
 from ._problem import Problem, evaluate, n_used, residuals_jit
@@ -89,7 +90,7 @@ def _weight(prob: Problem, k: int):
     return lg.weight * (jnp.arange(lg.t.shape[0]) < prob.cutoff[k])
 
 
-@eqx.filter_jit
+@filter_jit
 def tangent(prob: Problem, u, k: int) -> Tangent:
     """The `Tangent` of log ``k`` of ``prob`` (driven by its z, spline ground, RK4) at ``u``."""
     lg = prob.logs[k]
@@ -236,7 +237,7 @@ def _pcg(Dv, prec, R, X0, tol, maxiter, bnorm):
     return x, r, it
 
 
-@eqx.filter_jit
+@filter_jit
 def profile_solve(tan: Tangent, sigma_z, W, add, X0, tol=CG_TOL, maxiter=CG_MAXITER):
     """The profile block's solves of one log: the right-hand sides R = sigma_z J_z^T W +
     ``add`` for cotangents ``W`` (B, N, C) (e.g. the Jacobian's columns and the residuals),
@@ -449,7 +450,7 @@ def eiv_solve(prob: Problem, u, *, steps: int = 30, callback=None, it0: int = 0,
     }
 
 
-@eqx.filter_jit
+@filter_jit
 def sigma_jzt(tan: Tangent, sigma_z, w):
     """sigma_z J_z^T w (N,) for one cotangent ``w`` (N, C) (compiled)."""
     return sigma_z * jzt_product(tan, w)

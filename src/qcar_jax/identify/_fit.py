@@ -20,12 +20,12 @@ import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
 from .._checks import warn_if_float32
 from .._errors import QcarInputError
+from .._executables import filter_jit
 from ..model._car import QuarterCar
 from ..model._equations import LIFT_OFF_HINT, is_unilateral
 from ._checkpoint import load_checkpoint, save_checkpoint
@@ -350,7 +350,7 @@ def _check_estimator(estimator) -> str:
     return estimator
 
 
-@eqx.filter_jit
+@filter_jit
 def _tire_elongation(prob: Problem, u, k: int):
     """x1 = xb1 - z (N,) [m] of the model of log ``k`` at ``u``."""
     car, per = prob.unpack(u)

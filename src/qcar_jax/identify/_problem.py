@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import QcarInputError
+from .._executables import filter_jit
 from ..model._car import PARAM_NAMES, QuarterCar, validate
 from ..model._roads import Road
 from ..model._unknowns import ParameterTransform
@@ -185,9 +186,11 @@ def residuals_and_jacobian(u, prob: Problem):
     return r, J
 
 
-residuals_and_jacobian_jit = eqx.filter_jit(residuals_and_jacobian)
-residuals_jit = eqx.filter_jit(residuals)
-log_model_jit = eqx.filter_jit(log_model)
+# compiled programs of the fit (`qcar_jax._executables.filter_jit`: eqx.filter_jit, kept
+# whole on disk when the CLI enables it, so a warm `qcar fit` does not trace them)
+residuals_and_jacobian_jit = filter_jit(residuals_and_jacobian)
+residuals_jit = filter_jit(residuals)
+log_model_jit = filter_jit(log_model)
 
 
 def evaluate(u, prob: Problem):

@@ -28,11 +28,11 @@ from __future__ import annotations
 
 import dataclasses
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._executables import filter_jit
 from ..model._unknowns import ParameterTransform
 from ._problem import Problem, evaluate, log_residuals, replace, residuals_jit
 
@@ -40,7 +40,7 @@ UNIDENTIFIED_REL = 0.5
 SINGULAR_COND = 1e12
 
 
-@eqx.filter_jit
+@filter_jit
 def z_products(u, prob: Problem, k: int, Jk):
     """A_k = J_k^T dr_k/dz_k (P x N_k): one VJP per parameter."""
     lg = prob.logs[k]
