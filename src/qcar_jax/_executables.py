@@ -25,6 +25,7 @@ import hashlib
 import os
 import pickle
 import platform
+import types
 from collections.abc import Callable, Hashable, Sequence
 from pathlib import Path
 
@@ -176,12 +177,23 @@ def _build(fn: Callable, args: Sequence, path: Path, options):
     return compiled, tree
 
 
+def _stable_text(x) -> str:
+    """A static argument leaf as text that is the same in every process: a module-level
+    function by its qualified name (its repr holds its address), anything else by repr."""
+    if isinstance(x, types.FunctionType | types.BuiltinFunctionType):
+        name = getattr(x, "__qualname__", "")
+        if "<" not in name:  # not a lambda or a local function (no unique name)
+            return f"{x.__module__}.{name}"
+    return repr(x)
+
+
 def filter_jit(fn: Callable) -> Callable:
     """``eqx.filter_jit(fn)``, through the on-disk cache when `enabled` (the CLI).
 
     The arguments' arrays are the program's inputs; everything else (Python numbers,
-    strings, static fields) keys it, as in ``eqx.filter_jit``. An argument whose static
-    part has no stable text (an object printed with its address) runs through
+    strings, static fields, module-level functions by name) keys it, as in
+    ``eqx.filter_jit``. An argument whose static part has no stable text (an object
+    printed with its address: a lambda, a local function) runs through
     ``eqx.filter_jit`` alone, as does a call inside a trace. Outputs must be arrays (a
     PyTree of them)."""
     jitted = eqx.filter_jit(fn)
@@ -193,7 +205,7 @@ def filter_jit(fn: Callable) -> Callable:
             return jitted(*args, **kwargs)
         dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
         leaves, treedef = jax.tree.flatten(dynamic)
-        text = repr((treedef, jax.tree.leaves(static)))
+        text = repr((treedef, [_stable_text(x) for x in jax.tree.leaves(static)]))
         if " at 0x" in text or not is_concrete(leaves):  # unstable key, or inside a trace
             return jitted(*args, **kwargs)
         leaves = [jnp.asarray(x) for x in leaves]

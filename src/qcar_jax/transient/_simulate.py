@@ -20,6 +20,7 @@ import optimistix as optx
 from .._arrays import is_concrete
 from .._checks import check, warn_if_float32
 from .._errors import QcarInputError
+from .._executables import filter_jit
 from ..model._car import QuarterCar
 from ..model._equations import (
     PAPER_CHANNELS,
@@ -242,7 +243,7 @@ def _root_finder():
     return optx.Bisection(rtol=1e-15, atol=1e-12)
 
 
-@eqx.filter_jit
+@filter_jit  # eqx.filter_jit; kept whole on disk by the CLI (`qcar_jax._executables`)
 def _simulate(car, road, t0, t1, ts, y0, opts):
     warn_if_float32(car.k1, ts)
     static = require_equilibrium(car)  # the one check of the call
