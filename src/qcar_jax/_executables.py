@@ -50,6 +50,7 @@ __all__ = [
     "enable",
     "enabled",
     "filter_jit",
+    "name_static",
     "quick_compile",
     "set_quick_compile",
 ]
@@ -177,9 +178,26 @@ def _build(fn: Callable, args: Sequence, path: Path, options):
     return compiled, tree
 
 
+#: static leaves named by `name_static` (id -> (name, the object itself, kept alive))
+_NAMED: dict = {}
+
+
+def name_static(tree, name: str):
+    """Give the functions in ``tree`` (e.g. the closures of a shared Optax transformation)
+    a name that keys `filter_jit`'s programs in every process; returns ``tree``. Only for
+    objects made the same way under that name in every process."""
+    for i, leaf in enumerate(jax.tree.leaves(tree)):
+        _NAMED[id(leaf)] = (f"{name}[{i}]", leaf)
+    return tree
+
+
 def _stable_text(x) -> str:
     """A static argument leaf as text that is the same in every process: a module-level
-    function by its qualified name (its repr holds its address), anything else by repr."""
+    function by its qualified name (its repr holds its address), a leaf named by
+    `name_static` by that name, anything else by repr."""
+    named = _NAMED.get(id(x))
+    if named is not None and named[1] is x:
+        return named[0]
     if isinstance(x, types.FunctionType | types.BuiltinFunctionType):
         name = getattr(x, "__qualname__", "")
         if "<" not in name:  # not a lambda or a local function (no unique name)

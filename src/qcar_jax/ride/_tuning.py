@@ -72,6 +72,7 @@ import numpy as np
 import optax
 
 from .._errors import QcarInputError
+from .._executables import filter_jit, name_static
 from ..model._car import PARAM_NAMES, QuarterCar, validate
 from ..model._roads import RoadSpectrum
 from ..model._unknowns import LOG_PARAMS, TRANSFORMABLE, ParameterTransform
@@ -510,7 +511,7 @@ def _tuning_result(problem: _Problem, w, u, J, lam, active, res, ok) -> TuningRe
     )
 
 
-@eqx.filter_jit
+@filter_jit
 def _solve(problem: _Problem, w, optimizer, inner: int, outer: int, rho, newton: int):
     """The whole solve at comfort weight ``w``: augmented Lagrangian, then the KKT
     polish on the active set it found, kept only if accepted (`_polish_accepted`).
@@ -541,7 +542,7 @@ def default_optimizer() -> optax.GradientTransformation:
     repeated calls reuse the compiled solver."""
     global _DEFAULT_OPTIMIZER
     if _DEFAULT_OPTIMIZER is None:
-        _DEFAULT_OPTIMIZER = optax.adam(0.05)
+        _DEFAULT_OPTIMIZER = name_static(optax.adam(0.05), "qcar_jax.ride.default_optimizer")
     return _DEFAULT_OPTIMIZER
 
 
@@ -858,7 +859,7 @@ def pareto_front(
     )
 
 
-@eqx.filter_jit
+@filter_jit
 def _pareto(problem, w, optimizer, inner, outer, rho, newton):
     return jax.vmap(lambda wi: _solve(problem, wi, optimizer, inner, outer, rho, newton))(w)
 
