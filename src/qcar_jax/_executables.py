@@ -50,6 +50,7 @@ __all__ = [
     "enable",
     "enabled",
     "filter_jit",
+    "jit",
     "name_static",
     "quick_compile",
     "set_quick_compile",
@@ -233,6 +234,20 @@ def filter_jit(fn: Callable) -> Callable:
             return fn(*a, **k)
 
         return call(("filter_jit", name, text), flat, leaves)
+
+    return wrapper
+
+
+def jit(fn: Callable) -> Callable:
+    """``jax.jit(fn)`` (every leaf of the arguments an input, Python numbers too), through
+    the on-disk cache when `enabled` (as `filter_jit`)."""
+    jitted, cached = jax.jit(fn), filter_jit(fn)
+
+    @functools.wraps(fn)
+    def wrapper(*args):
+        if not enabled():
+            return jitted(*args)
+        return cached(*jax.tree.map(jnp.asarray, args))
 
     return wrapper
 

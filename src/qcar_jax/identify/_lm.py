@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._executables import filter_jit
+from .._executables import jit
 
 LAM0 = 1e-3
 """Initial damping."""
@@ -148,8 +148,8 @@ def lm_solve(u0, res_jac: Callable, max_steps: int, xtol=1e-10, ftol=1e-13, lam0
     return jax.lax.while_loop(cond, lambda s: lm_step(s, res_jac, xtol, ftol), st)
 
 
-_propose_jit = filter_jit(lm_propose)
-_update_jit = filter_jit(lm_update)
+_propose_jit = jit(lm_propose)  # jax.jit; kept whole on disk by the CLI
+_update_jit = jit(lm_update)
 
 
 def lm_host(
