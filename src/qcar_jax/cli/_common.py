@@ -24,7 +24,11 @@ NEGATIVE_NUMBER = re.compile(
 
 DOCS_EPILOG = (
     "Conventions, equations and units: docs/model.md; every option, file format, JSON key "
-    "and CSV column: docs/formats.md (in the qcar_jax project)."
+    "and CSV column: docs/formats.md (in the qcar_jax project). Environment: "
+    "QCAR_CACHE_DIR (compiled programs, default ~/.cache/qcar_jax/jax; off: none kept), "
+    "QCAR_EXECUTABLE_CACHE=off (JAX's compilation cache only), QCAR_QUICK_COMPILE_ROWS "
+    "(sweeps of at most this many points compile at LLVM level 0; default 4096, 0: never), "
+    "QCAR_DEBUG=1 (tracebacks of internal errors)."
 )
 
 
