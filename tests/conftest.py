@@ -26,7 +26,7 @@ os.environ.setdefault("EQX_ON_ERROR", "nan")  # before Equinox is imported (see 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # CLI commands run in-process by the tests keep plain jax.jit: the on-disk executable cache
 # (qcar_jax._executables) would otherwise stay on for the rest of the worker's library tests;
-# test_sweep_cli.py checks it end to end in fresh processes
+# test_sweep_cli.py and test_fit_cli.py check it end to end in fresh processes
 os.environ.setdefault("QCAR_EXECUTABLE_CACHE", "off")
 # XLA:CPU's LLVM backend at optimisation level 0 for every program of the suite (and of the
 # CLI subprocesses it starts): the suite is dominated by compilation, which this makes

@@ -44,9 +44,7 @@ except ImportError:  # pragma: no cover (a JAX without it: the fallback)
 
 __all__ = [
     "QUICK_OPTIONS",
-    "STATS",
     "call",
-    "disable",
     "enable",
     "enabled",
     "filter_jit",
@@ -61,8 +59,6 @@ _STATE: dict = {"dir": None, "quick_rows": 0}
 #: optimisation level 0 (the same arithmetic; rounding may differ in the last bits)
 QUICK_OPTIONS = {"xla_backend_optimization_level": 0}
 _LOADED: dict = {}
-#: executables ``loaded`` from disk and ``built`` (traced, compiled, stored) in this process
-STATS = {"loaded": 0, "built": 0}
 
 
 def enable(directory) -> None:
@@ -70,12 +66,6 @@ def enable(directory) -> None:
     path = Path(directory)
     path.mkdir(parents=True, exist_ok=True)
     _STATE["dir"] = path
-
-
-def disable() -> None:
-    """Back to plain ``jax.jit`` (programs already loaded in this process are dropped)."""
-    _STATE["dir"] = None
-    _LOADED.clear()
 
 
 def set_quick_compile(max_rows: int) -> None:
@@ -264,9 +254,6 @@ def call(key: Hashable, fn: Callable, args: Sequence, compiler_options=None):
         hit = _load(path) if path.exists() else None
         if hit is None:
             hit = _build(fn, args, path, options or None)
-            STATS["built"] += 1
-        else:
-            STATS["loaded"] += 1
         _LOADED[digest] = hit
     compiled, tree = hit
     return jax.tree.unflatten(tree, compiled(*args))

@@ -80,7 +80,7 @@ def setup_jax() -> None:
     """
     import jax
 
-    from .._executables import set_quick_compile
+    from .._executables import enable, set_quick_compile
 
     jax.config.update("jax_enable_x64", True)
     rows = os.environ.get("QCAR_QUICK_COMPILE_ROWS", "")
@@ -93,8 +93,6 @@ def setup_jax() -> None:
             jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
             jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
             if not _switched_off(os.environ.get("QCAR_EXECUTABLE_CACHE", "on")):
-                from .._executables import enable
-
                 enable(Path(cache) / "executables")
         except OSError:
             pass

@@ -92,29 +92,34 @@ def magnus_gauss_matrices(p: ScaledPoint, c, H: int, steps: int, order: int = 6)
     return h, [jax.vmap(Ab)(u1[:, j]) for j in range(len(g))]
 
 
-def magnus_exponent(h, A, matmul=jnp.matmul):
+#: the order-4 Magnus commutator coefficient sqrt(3) / 12 (`magnus_exponent`)
+MAGNUS4_COMMUTATOR = np.sqrt(3.0) / 12.0
+
+
+def commutator(a, b):
+    """[a, b] = a b - b a of matrices (or stacks of them)."""
+    return a @ b - b @ a
+
+
+def magnus_exponent(h, A):
     """The Magnus exponent Omega of one step of length h from the matrices ``A`` at its
-    Gauss points (`magnus_gauss_matrices`; ``matmul`` multiplies them, any layout).
+    Gauss points (`magnus_gauss_matrices`).
 
     Order 4 (two points): Omega = h/2 (A1 + A2) + sqrt(3)/12 h^2 [A2, A1].
     Order 6 (three points; Blanes, Casas & Ros, BIT 40 (2000), and Blanes et al., Phys.
     Rep. 470 (2009), eq. (253)): a1 = h A2, a2 = sqrt(15) h/3 (A3 - A1), a3 = 10 h/3
     (A3 - 2 A2 + A1), C1 = [a1, a2], C2 = -1/60 [a1, 2 a3 + C1], Omega = a1 + a3/12 +
     1/240 [-20 a1 - a3 + C1, a2 + C2]."""
-
-    def comm(a, b):
-        return matmul(a, b) - matmul(b, a)
-
     if len(A) == 2:
         A1, A2 = A
-        return 0.5 * h * (A1 + A2) + (np.sqrt(3.0) / 12.0) * h**2 * comm(A2, A1)
+        return 0.5 * h * (A1 + A2) + MAGNUS4_COMMUTATOR * h**2 * commutator(A2, A1)
     A1, A2, A3 = A
     a1 = h * A2
     a2 = (np.sqrt(15.0) * h / 3.0) * (A3 - A1)
     a3 = (10.0 * h / 3.0) * (A3 - 2.0 * A2 + A1)
-    C1 = comm(a1, a2)
-    C2 = -(1.0 / 60.0) * comm(a1, 2.0 * a3 + C1)
-    return a1 + a3 / 12.0 + (1.0 / 240.0) * comm(-20.0 * a1 - a3 + C1, a2 + C2)
+    C1 = commutator(a1, a2)
+    C2 = -(1.0 / 60.0) * commutator(a1, 2.0 * a3 + C1)
+    return a1 + a3 / 12.0 + (1.0 / 240.0) * commutator(-20.0 * a1 - a3 + C1, a2 + C2)
 
 
 def magnus_monodromy(p: ScaledPoint, c, H: int, steps: int, order: int = 6):

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._floquet import magnus_gauss_matrices
+from ._floquet import MAGNUS4_COMMUTATOR, commutator, magnus_gauss_matrices
 from ._scaled import ScaledPoint
 
 #: 1 / k! for the degree-12 Taylor polynomial of the exponential
@@ -66,14 +66,6 @@ def product_unrolled(E):
     return E[:, :, 0]
 
 
-#: the order-4 commutator coefficient sqrt(3) / 12 (`magnus_exponent`)
-_S3 = np.sqrt(3.0) / 12.0
-
-
-def _comm(a, b):
-    return a @ b - b @ a
-
-
 def rank_one_exponent(h, A0, d, order: int = 6):
     """The Magnus exponent of every step (4, 4, steps) for A(tau) = A0 + d(tau) E with
     E = e_2 e_0^T (only the tire row's u1 entry varies along the orbit: the tangent tire
@@ -83,7 +75,7 @@ def rank_one_exponent(h, A0, d, order: int = 6):
     formed once per orbit: Omega is a linear combination of 4 x 4 constant matrices with
     per-step coefficients (the same matrix as `magnus_exponent`, to rounding)."""
     E = jnp.zeros((4, 4), dtype=A0.dtype).at[2, 0].set(1.0)
-    G = _comm(A0, E)
+    G = commutator(A0, E)
 
     def comb(terms):  # sum of coefficient (steps,) x constant matrix (4, 4) -> (4, 4, steps)
         return sum(M[:, :, None] * k[None, None, :] for k, M in terms)
@@ -91,16 +83,18 @@ def rank_one_exponent(h, A0, d, order: int = 6):
     if order == 4:
         d1, d2 = d
         one = jnp.ones_like(d1)
-        return comb([(h * one, A0), (0.5 * h * (d1 + d2), E), (_S3 * h**2 * (d1 - d2), G)])
+        return comb(
+            [(h * one, A0), (0.5 * h * (d1 + d2), E), (MAGNUS4_COMMUTATOR * h**2 * (d1 - d2), G)]
+        )
     d1, d2, d3 = d
     one = jnp.ones_like(d1)
-    P, Q = _comm(A0, G), _comm(E, G)
+    P, Q = commutator(A0, G), commutator(E, G)
     a2 = (np.sqrt(15.0) * h / 3.0) * (d3 - d1)
     a3 = (10.0 * h / 3.0) * (d3 - 2.0 * d2 + d1)
     # X = -20 a1 - a3 E + C1 on (A0, E, G); Y = a2 E + C2 on (E, G, P, Q) (`magnus_exponent`)
     x = [(-20.0 * h * one, A0), (-20.0 * h * d2 - a3, E), (h * a2, G)]
     y = [(a2, E), (-h * a3 / 30.0, G), (-(h**2) * a2 / 60.0, P), (-(h**2) * a2 * d2 / 60.0, Q)]
-    xy = [(kx * ky, _comm(Mx, My)) for kx, Mx in x for ky, My in y]
+    xy = [(kx * ky, commutator(Mx, My)) for kx, Mx in x for ky, My in y]
     return comb([(h * one, A0), (h * d2 + a3 / 12.0, E)] + [(k / 240.0, M) for k, M in xy])
 
 
