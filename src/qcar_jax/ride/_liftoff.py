@@ -64,7 +64,10 @@ Delta, the stationary rate is
 Checked against simulation (docs/tuning.md; four 1000 s road realisations with located
 switches at rtol 1e-9): the tension probability to 0.2 %, the mean flight 0.6 % long, the
 lift-off rate 0.6 % high (Rice's alone: 1.7 %), the airborne fraction 1.2 % high (without
-the touchdown term: 2.3 %).
+the touchdown term: 2.3 %) for the tuned passenger car on class D. Across cars and roads
+(docs/tuning.md, "Across cars and roads") the lift-off rate stays within 3.5 %, but the
+mean-path flight is 6-15 % short for a linear tire or stiffer damping, so the airborne
+fraction is then up to 17 % low. Validate a design by simulation.
 
 Grids: R, R' by Gauss-Legendre in ln f on the band (``nodes``); tau on ``tau_nodes``
 uniform steps up to 4 ballistic flight times 2 E[eta] m1/W; h_w in closed form
