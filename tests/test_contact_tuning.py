@@ -32,6 +32,7 @@ from qcar_jax.ride._liftoff import (
     airborne_fraction,
     flight_statistics,
     wheel_impulse_response,
+    wheel_impulse_velocity,
 )
 from qcar_jax.ride._metrics import (
     liftoff_probability,
@@ -46,7 +47,7 @@ from qcar_jax.ride._tuning import make_problem, raise_if_infeasible
 #: predicted airborne fraction is 0.03; both constraints active, docs/tuning.md). Kept as
 #: numbers: the tuning's compilation takes minutes; `test_tuned_design_on_liftoff_limit`
 #: checks that it is on both constraints.
-TUNED = {"k2": 11772.0, "c2": 777.9799618608944}
+TUNED = {"k2": 11772.0, "c2": 780.6946499023433}
 #: validation simulation [s] per road realisation (5 batches of 50 s after a 5 s
 #: transient, longer than the ~7 s beat of the 400 road sinusoids); over four realisations
 #: the batch-means standard error of the airborne fraction is ~1.7 % of it
@@ -89,10 +90,13 @@ def tuned_car():
 
 
 def test_flight_model_pieces(road_d, tuned_car):
-    """The in-flight wheel impulse response against the matrix exponential of the flight
-    equations (under- and overdamped), and the Slepian mean-path bilateral excursion
-    against the exact mean excursion above a level, P(x1 > 0)/nu (level-crossing theory):
-    within 3 % (the mean path drops the random part of the gap; measured 1.4 %)."""
+    """The in-flight wheel impulse response and its derivative against the matrix
+    exponential of the flight equations (under- and overdamped), and the first-crossing
+    bilateral excursion of the car linearised at lift-off against the exact mean
+    excursion above the level, P(x1 > 0)/nu (level-crossing theory, with the O(mu1)
+    tension probability and lift-off rate): within 1.5 % (measured 0.5 %; the conditional
+    mean path alone was 1.6 % short with the translation level and 10 % short for a
+    Gaussian gap)."""
     taus = np.array([0.0, 0.004, 0.02, 0.1, 0.5])
     for c2 in (float(tuned_car.c2), 6000.0):
         car = tuned_car.replace(c2=c2)
@@ -107,6 +111,8 @@ def test_flight_model_pieces(road_d, tuned_car):
         )
         ref = [(expm(A * t) @ [0, 0, 1 / m1, 0])[0] for t in taus]
         np.testing.assert_allclose(wheel_impulse_response(car, taus), ref, rtol=1e-10, atol=1e-16)
+        ref_v = [(A @ expm(A * t) @ [0, 0, 1 / m1, 0])[0] for t in taus]
+        np.testing.assert_allclose(wheel_impulse_velocity(car, taus), ref_v, rtol=1e-10)
     # the autocovariance sums by angle addition against the direct cosine sums
     rng = np.random.default_rng(0)
     om, S = np.sort(rng.uniform(1.0, 700.0, 64)), rng.uniform(0.0, 1.0, 64)
@@ -120,7 +126,7 @@ def test_flight_model_pieces(road_d, tuned_car):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.max(np.abs(want)))
     _, sp = road_d
     fs = flight_statistics(tuned_car, sp)
-    assert abs(float(fs.excursion_ratio) - 1.0) < 0.03, float(fs.excursion_ratio)
+    assert abs(float(fs.excursion_ratio) - 1.0) < 0.015, float(fs.excursion_ratio)
     # the flight outlasts the bilateral excursion (no tire pulls the wheel back)
     assert float(fs.mean_flight) > 1.05 * float(fs.mean_excursion)
     assert float(fs.airborne_fraction) == pytest.approx(
@@ -141,23 +147,29 @@ def test_tuned_design_on_liftoff_limit(road_d, tuned_car):
 
 
 @pytest.mark.slow
-def test_airborne_fraction_against_unilateral_simulation(tuned_car):
-    """The tuned design with unilateral contact on four realisations (seeds 3-6) of the
-    class D road at 20 m/s, `SIM_T` s each: the airborne fraction (from the located
-    switches), the lift-off rate and the mean flight, pooled over 4 x 5 batches (the
-    realisations are independent, so the batch-means standard error is honest), within 3
-    standard errors of the frequency-domain predictions (`ride._liftoff`). rtol 1e-9: at
-    1e-6 a graze shorter than a step goes uncounted, 2.4 % of the lift-offs on this road
+@pytest.mark.parametrize("case", ["tuned", "linear tire"])
+def test_airborne_fraction_against_unilateral_simulation(tuned_car, case):
+    """Two cars with unilateral contact on four realisations (seeds 3-6) of the class D
+    road at 20 m/s, `SIM_T` s each: the airborne fraction (from the located switches),
+    the lift-off rate and the mean flight, pooled over 4 x 5 batches (the realisations
+    are independent, so the batch-means standard error is honest), within 3 standard
+    errors of the frequency-domain predictions (`ride._liftoff`). "tuned": the design of
+    the lift-off constraint (measured 1.8 s.e. below the prediction); "linear tire": the
+    passenger preset with mu1 = 0 (measured 0.019629 +- 0.00036 against 0.019642
+    predicted; the previous mean-path flight predicted 0.01658, 8.4 s.e. low; its mean
+    flight was 14 s.e. short). rtol 1e-9: at 1e-6 a graze
+    shorter than a step goes uncounted, 2.4 % of the lift-offs on this road
     (docs/tuning.md). The measured rate is below Rice's upcrossing rate (the touchdown
     term's deficit; 1.7 % on 4000 s of simulation, docs/tuning.md)."""
+    car = tuned_car if case == "tuned" else QuarterCar.preset("passenger").replace(mu1=0.0)
     sp = RoadSpectrum.from_road(ISO8608.make("D", 20.0, 3, components=400))
-    fs = flight_statistics(tuned_car, sp)
-    sim_car = tuned_car.with_contact("unilateral")
+    fs = flight_statistics(car, sp)
+    sim_car = car.with_contact("unilateral")
     air, rate, dur = [], [], []
     for seed in (3, 4, 5, 6):
         road = ISO8608.make("D", 20.0, seed, components=400)
         # the realisations share the spectrum (random phases only): one prediction
-        assert float(airborne_fraction(tuned_car, RoadSpectrum.from_road(road))) == (
+        assert float(airborne_fraction(car, RoadSpectrum.from_road(road))) == (
             pytest.approx(float(fs.airborne_fraction), rel=1e-12)
         )
         sim = simulate(sim_car, road, SIM_T, dt=0.01, rtol=1e-9, atol=1e-12, max_steps=2**20)

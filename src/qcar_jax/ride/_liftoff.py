@@ -20,34 +20,44 @@ lambda2 = var(xi1') = int (2 pi f)^2 S(f) df (S the one-sided PSD of xi1 on the 
 band; xi1' = vb1 - z' carries the road velocity, white on the band, so lambda2 needs the
 band's upper edge: there is no unbounded-white form).
 
-**Flight duration** (Slepian model). At an upcrossing at t0 with gap velocity eta = x1'(t0)
-(Rayleigh distributed with scale sqrt(lambda2), exactly, for a Gaussian process), the
-conditional mean of the *bilateral* gap is
+**Flight duration** (Slepian model, first crossing). What decides a flight is the car
+near x1 = 0, where the tire's tangent stiffness is k1 (stiffer than kappa at the
+equilibrium for mu1 > 0). So the flight is computed on the car linearised at lift-off:
+xi1 Gaussian with the PSD of tire stiffness k1 on the band (autocovariance R, lambda0 =
+R(0), lambda2 = -R''(0)) at the level u_L = sqrt(lambda0) w (the Gaussian level with the
+tension probability Phi_c(w) above; u_L = u for mu1 = 0). At an upcrossing with gap
+velocity eta (Rayleigh, scale sqrt(lambda2)), the bilateral gap g_b = xi1 - u_L is
+Gaussian with mean eta a + b, a = -R'/lambda2, b = u_L (R/lambda0 - 1), and covariance
+C(s, t) = R(s - t) - R(s) R(t)/lambda0 - R'(s) R'(t)/lambda2. The unilateral gap
+follows from the bilateral one on the same road exactly: the two wheels differ only by
+the force the bilateral tire exerts in tension, k1 x1 pulling down, applied to the car in
+flight (no tire: wheel and body on the suspension, a linear system with the
+wheel-displacement impulse response h_w):
 
-    g_b(tau) = eta a(tau) + b(tau),   a = -R'(tau)/lambda2,   b = u_e (R(tau)/R(0) - 1),
+    g_u(tau) = g_b(tau) + int_0^tau h_w(tau - s) k1 g_b(s) ds,
 
-R the autocovariance of xi1 and u_e = sigma w / w' the level of the translation model in
-metres (= u for mu1 = 0). The unilateral gap follows from the bilateral one on the same
-road exactly: the two wheels differ only by the tire force the bilateral tire exerts in
-tension, k1 x1 + mu1 x1^2 pulling down, applied to the car in flight (no tire: wheel and
-body on the suspension, a linear system with wheel-displacement impulse response h_w):
+Gaussian again, with its mean and covariance (and those of g_u') by the trapezoidal
+convolution matrices. The flight ends at the first downcrossing of g_u through 0:
+P(T > tau | eta) = max(0, 1 - int_0^tau nu_d(s | eta) ds) with nu_d Rice's downcrossing
+intensity of the conditioned Gaussian g_u (the first-crossing approximation), and
 
-    g_u(tau) = g_b(tau) + int_0^tau h_w(tau - s) k1 g_b(s) ds
+    E[T_flight] = int_0^inf E_eta[P(T > tau | eta)] dtau.
 
-(mu1 x1^2 is dropped: at mm gaps it is < 1 % of k1 x1). It is linear in eta again,
-g_u = eta a_u(tau) + b_u(tau), so the flight on the mean path outlasts tau iff
-eta > H(tau) = max_{s <= tau} (-b_u(s)/a_u(s)) (infinite once a_u <= 0), and
-
-    E[T_flight] = int_0^inf P(eta > H(tau)) dtau = int_0^inf exp(-H(tau)^2 / (2 lambda2)) dtau.
-
-The same formula with (a, b) gives the bilateral excursion, whose exact mean is
-P(xi1 > u)/nu (`FlightStatistics.excursion_ratio` compares them).
+The same with g_b gives the bilateral excursion, whose exact mean is P(xi1 > u)/nu
+(`FlightStatistics.excursion_ratio` compares them: within 1 % on class D, where the
+conditional mean path alone is 10 % short). The mean path alone, with the equilibrium's
+kappa and the translation level, is what the touchdown term below uses.
 
 **After the touchdown** the unilateral wheel is not the bilateral one: it differs by the
 response of the car in contact (wheel compliance G(s), `frequency_responses`) to the
-tension the bilateral tire exerted in flight, delta = G * (k1 g_u) on [0, T_flight]
-(exact for the linearised car: a sum over the four contact poles p_j with residues r_j,
-delta(t) = Re sum_j r_j e^{p_j t} int e^{-p_j s} k1 g_u(s) ds once the flight is over).
+tension the bilateral tire exerted in flight, delta = G * (k1 g_u) on [0, T_flight].
+Here g_u is the mean path eta a_u + b_u of the car linearised at equilibrium, (a_u, b_u)
+= (I + k1 h_w *)(a, b) with kappa's R and the translation level u_e = sigma w / w', and
+the flight lasts until that path first returns to 0. (Feeding it the first-crossing
+flight instead brought Delta within 0.5 % of simulation on class D, but made it unstable
+for stiff, lightly damped suspensions and on class E.) The sum is exact for the
+linearised car: a sum over the four contact poles p_j with residues r_j,
+delta(t) = Re sum_j r_j e^{p_j t} int e^{-p_j s} k1 g_u(s) ds once the flight is over.
 Later lift-offs are upcrossings of the shifted process: Rice's conditional intensity of an
 upcrossing at lag t given the upcrossing (u, eta) at 0 (the Gaussian pair (xi1, xi1') at
 t conditioned on (u, eta)), with the conditional mean shifted by (delta, delta') and 0 in
@@ -61,18 +71,18 @@ Delta, the stationary rate is
 
 (Delta ~ -1 % on class D roads; the flight swallowing later upcrossings is part of it).
 
-Checked against simulation (docs/tuning.md; four 1000 s road realisations with located
-switches at rtol 1e-9): the tension probability to 0.2 %, the mean flight 0.6 % long, the
-lift-off rate 0.6 % high (Rice's alone: 1.7 %), the airborne fraction 1.2 % high (without
-the touchdown term: 2.3 %) for the tuned passenger car on class D. Across cars and roads
-(docs/tuning.md, "Across cars and roads") the lift-off rate stays within 3.5 %, but the
-mean-path flight is 6-15 % short for a linear tire or stiffer damping, so the airborne
-fraction is then up to 17 % low. Validate a design by simulation.
+Checked against simulation (docs/tuning.md, "Across cars and roads": seven cars and
+roads, eight 255 s road realisations each, located switches at rtol 1e-9): the airborne
+fraction within 2.8 %, the mean flight within 2.2 %, the lift-off rate within 3.5 %
+(ISO D and E, mu1 from 0 to the preset's, c2 778 and 1500 N s/m). At twice the preset's
+mu1 the first-order tension probability itself is 36 % high.
 
 Grids: R, R' by Gauss-Legendre in ln f on the band (``nodes``); tau on ``tau_nodes``
 uniform steps up to 4 ballistic flight times 2 E[eta] m1/W; h_w in closed form
-(`wheel_impulse_response`); the convolution and E[T] by the trapezoidal rule. Delta:
-eta on `ETA_NODES` Gauss-Legendre nodes up to 7 sqrt(lambda2); the lag t by the
+(`wheel_impulse_response`, `wheel_impulse_velocity`); the convolutions, the crossing
+intensity's integral and E[T] by the trapezoidal rule (200 -> 400 steps: the airborne
+fraction +0.35 %, 400 -> 800: +0.05 %); eta on `ETA_NODES` Gauss-Legendre nodes up to
+7 sqrt(lambda2), in the flight and in Delta; the lag t of Delta by the
 trapezoidal rule on two uniform segments, `AFTER_NODES[0]` up to 4 / (the wheel-hop
 pair's decay rate) and `AFTER_NODES[1]` on from there to 5 / (the slowest pole's decay
 rate) more.
@@ -119,8 +129,9 @@ class FlightStatistics(eqx.Module):
     rate of the bilateral tire [1/s] and the change [-] in the expected number of later
     lift-offs per lift-off (the touchdown term); ``tension_probability`` [-]: the
     bilateral P(x1 > 0) (`_metrics.liftoff_probability`, elongation form);
-    ``gap_velocity_rms`` sqrt(lambda2) [m/s] (rms of x1'); ``mean_excursion`` [s]: the
-    mean-path bilateral excursion (same approximation as ``mean_flight``), to be compared
+    ``gap_velocity_rms`` sqrt(lambda2) [m/s] (rms of x1' of the car linearised at
+    lift-off); ``mean_flight`` [s] the first-crossing flight of that car;
+    ``mean_excursion`` [s]: its bilateral excursion (same approximation), to be compared
     with the exact ``tension_probability / upcrossing_rate``.
     """
 
@@ -135,7 +146,7 @@ class FlightStatistics(eqx.Module):
 
     @property
     def excursion_ratio(self):
-        """Mean-path bilateral excursion / its exact mean P(x1 > 0)/nu (1 if exact)."""
+        """First-crossing bilateral excursion / its exact mean P(x1 > 0)/nu (1 if exact)."""
         return self.mean_excursion * self.upcrossing_rate / self.tension_probability
 
 
@@ -167,22 +178,75 @@ def wheel_impulse_response(car: QuarterCar, tau):
     return tau / M + m2 / (M * m1) * jnp.exp(-zw * tau) * ring
 
 
-def _mean_duration(a, b, lam2, dt):
-    """int_0^inf exp(-H^2/(2 lam2)) dtau, H the running max of -b/a (inf where a <= 0)."""
-    pos = a > 0
-    h = jnp.where(pos, -b / jnp.where(pos, a, 1.0), jnp.inf)
-    h = jnp.maximum(h.at[0].set(0.0), 0.0)
-    surv = jnp.exp(-(jax.lax.cummax(h) ** 2) / (2.0 * lam2))
-    return 0.5 * jnp.sum(surv[1:] + surv[:-1]) * dt
+def wheel_impulse_velocity(car: QuarterCar, tau):
+    """d/dtau of `wheel_impulse_response` [m/(N s^2)] (1/m1 at tau = 0), exactly."""
+    m1, m2, k2, c2 = car.m1, car.m2, car.k2, car.c2
+    M = m1 + m2
+    mu = m1 * m2 / M
+    zw = c2 / (2 * mu)
+    wd = jnp.sqrt((k2 / mu - zw**2).astype(complex))
+    wd = jnp.where(jnp.abs(wd) > 1e-9 * jnp.sqrt(k2 / mu), wd, 1e-9 * jnp.sqrt(k2 / mu))
+    ring = (jnp.cos(wd * tau) - zw * jnp.sin(wd * tau) / wd).real
+    return 1.0 / M + m2 / (M * m1) * jnp.exp(-zw * tau) * ring
 
 
-def _convolution_matrix(car: QuarterCar, dt, n: int):
-    """Trapezoidal matrix of (h_w * f)(tau_i) = int_0^tau_i h_w(tau_i - s) f(s) ds on the
-    grid tau_i = i dt, i = 0..n."""
+def _convolution_matrix(car: QuarterCar, dt, n: int, kernel=wheel_impulse_response):
+    """Trapezoidal matrix of (h * f)(tau_i) = int_0^tau_i h(tau_i - s) f(s) ds on the
+    grid tau_i = i dt, i = 0..n (h = ``kernel``, the wheel impulse response)."""
     i = jnp.arange(n + 1)
     lag = (i[:, None] - i[None, :]).astype(float)
-    T = jnp.where(lag >= 0, wheel_impulse_response(car, dt * jnp.maximum(lag, 0.0)), 0.0) * dt
+    T = jnp.where(lag >= 0, kernel(car, dt * jnp.maximum(lag, 0.0)), 0.0) * dt
     return T.at[:, 0].multiply(0.5).at[i, i].multiply(0.5)
+
+
+def _toeplitz(v, odd: bool):
+    """M[i, j] = f(tau_i - tau_j) from v[k] = f(k dt), f even (or odd with ``odd``)."""
+    n = v.shape[0]
+    k = jnp.arange(n)[:, None] - jnp.arange(n)[None, :]
+    m = v[jnp.abs(k)]
+    return jnp.where(k < 0, -m, m) if odd else m
+
+
+def _first_crossing(lags, lam0, lam2, ue, eta, A, B1, dt):
+    """Survival S(tau | eta) (len(eta), n + 1) and mean and sd of the gap Y = A g_b on
+    the tau grid: Rice's downcrossing intensity of the Gaussian Y conditioned on the
+    lift-off (xi1 = ue, xi1' = eta) at 0, S = max(0, 1 - its integral) (the
+    first-crossing approximation). ``lags`` = (R, R', R'') at k dt; ``A``, ``B1``: Y =
+    A g_b, Y' = g_b' + B1 g_b (A = I, B1 = 0: the bilateral gap itself)."""
+    R, R1, R2 = lags
+    C = _toeplitz(R, False) - jnp.outer(R, R) / lam0 - jnp.outer(R1, R1) / lam2
+    Cd = _toeplitz(R1, True) - jnp.outer(R1, R) / lam0 - jnp.outer(R2, R1) / lam2
+    Cdd = -_toeplitz(R2, False) - jnp.outer(R1, R1) / lam0 - jnp.outer(R2, R2) / lam2
+    AC, BC = A @ C, B1 @ C
+    vY = jnp.sum(AC * A, axis=1)
+    cYd = jnp.sum(A * Cd, axis=1) + jnp.sum(AC * B1, axis=1)
+    vd = jnp.diag(Cdd) + 2.0 * jnp.sum(B1 * Cd, axis=1) + jnp.sum(BC * B1, axis=1)
+    # where the gap is still pinned by the conditioning (tau -> 0, and rounding), no
+    # crossing; the safe values keep the gradients finite there
+    ok = vY > 1e-20 * lam0
+    vY = jnp.where(ok, vY, lam0)
+    vc = vd - cYd**2 / vY
+    ok_c = ok & (vc > 1e-20 * lam2)
+    a, b = -R1 / lam2, ue * (R / lam0 - 1.0)
+    ad, bd = -R2 / lam2, ue * R1 / lam0
+    m = eta[:, None] * (A @ a) + A @ b
+    md = eta[:, None] * (ad + B1 @ a) + (bd + B1 @ b)
+    sY = jnp.sqrt(vY)
+    sc = jnp.sqrt(jnp.where(ok_c, vc, lam2))
+    mu = md - cYd / vY * m
+    down = sc * jax.scipy.stats.norm.pdf(mu / sc) - mu * jax.scipy.special.ndtr(-mu / sc)
+    nu = jax.scipy.stats.norm.pdf(m / sY) / sY * down
+    nu = jnp.where(ok_c, nu, 0.0).at[:, 0].set(0.0)  # none at the lift-off itself
+    cum = jnp.concatenate(
+        [jnp.zeros_like(nu[:, :1]), jnp.cumsum(0.5 * (nu[:, 1:] + nu[:, :-1]) * dt, axis=1)],
+        axis=1,
+    )
+    return jnp.maximum(0.0, 1.0 - cum), m, sY
+
+
+def _duration(surv, w_eta, dt):
+    """E[T] = sum_eta w_eta int S(tau | eta) dtau (trapezoidal)."""
+    return w_eta @ (0.5 * jnp.sum(surv[:, 1:] + surv[:, :-1], axis=1) * dt)
 
 
 def _lag_sums(S, om, t0, h, n: int, block: int = 16):
@@ -263,6 +327,21 @@ def _touchdown_change(car, kappa, S, om, lam0, lam2, ue, au, bu, dt, eta_nodes, 
     return w_eta @ ((after - intensity(m, md)) @ wt)
 
 
+def _mean_path_touchdown(car, kappa, S, om, ue, tau_nodes: int):
+    """Delta (`_touchdown_change`) on the Slepian mean path of the unilateral gap of the
+    car linearised at equilibrium (PSD x weights ``S`` at ``om``, level ``ue`` [m] of the
+    translation model): g_u = eta a_u + b_u, (a_u, b_u) = (I + k1 h_w *)(a, b), a =
+    -R'/lambda2, b = ue (R/R(0) - 1), on `TAU_SPAN` ballistic flights."""
+    lam0, lam2 = jnp.sum(S), jnp.sum(S * om**2)
+    tau_max = TAU_SPAN * 2.0 * jnp.sqrt(jnp.pi * lam2 / 2.0) * car.m1 / car.weight
+    dt = tau_max / tau_nodes
+    R, dR, _ = _lag_sums(S, om, 0.0, dt, tau_nodes + 1)
+    a, b = -dR / lam2, ue * (R / lam0 - 1.0)
+    conv = car.k1 * _convolution_matrix(car, dt, tau_nodes)
+    au, bu = a + conv @ a, b + conv @ b
+    return _touchdown_change(car, kappa, S, om, lam0, lam2, ue, au, bu, dt, ETA_NODES, AFTER_NODES)
+
+
 @eqx.filter_jit  # one compiled program per call signature, also when called eagerly
 def flight_statistics(
     car: QuarterCar,
@@ -277,7 +356,8 @@ def flight_statistics(
     """Lift-off rate, mean flight and airborne fraction of ``car`` with a unilateral tire
     on ``spectrum`` (module docstring; docs/tuning.md). ``st``: the car's
     `response_statistics` if already computed (its mean shift and third cumulant enter
-    with ``nonlinear``); the correlation shape R(tau) always comes from the band.
+    the tension probability and the lift-off rate with ``nonlinear``); the flight and the
+    touchdown term come from the car linearised at lift-off (tire stiffness k1).
     ``touchdown=False`` leaves out the touchdown term (lift-off rate = Rice's)."""
     kappa = require_equilibrium(car)[2]  # the entry-point check
     if st is None:
@@ -287,26 +367,38 @@ def flight_statistics(
     fa, fb = spectrum.band_hz()
     f, wq = log_nodes(fa, fb, nodes)
     om = 2 * jnp.pi * f
-    S = 2 * W * jnp.abs(frequency_responses(car, 1j * om, kappa)[2]) ** 2 * wq
+
+    def psd(k):  # one-sided PSD of xi1 x quadrature weights, tire stiffness k
+        return 2 * W * jnp.abs(frequency_responses(car, 1j * om, k)[2]) ** 2 * wq
+
+    # Rice's rate of the translation model (the car linearised at equilibrium)
+    S_eq = psd(kappa)
+    rate = jnp.exp(-0.5 * w**2) * wp * jnp.sqrt(jnp.sum(S_eq * om**2)) / (2 * jnp.pi * sig)
+    # the car linearised at lift-off (x1 = 0: tire stiffness k1), Gaussian at level w
+    kl = car.k1 * jnp.ones_like(kappa)
+    S = psd(kl)
     lam0, lam2 = jnp.sum(S), jnp.sum(S * om**2)
-    rate = jnp.exp(-0.5 * w**2) * wp * jnp.sqrt(lam2) / (2 * jnp.pi * sig)
+    ue = jnp.sqrt(lam0) * w
     # tau grid: TAU_SPAN ballistic flights 2 E[eta] / (W/m1), E[eta] = sqrt(pi lam2 / 2)
     tau_max = TAU_SPAN * 2.0 * jnp.sqrt(jnp.pi * lam2 / 2.0) * car.m1 / car.weight
     dt = tau_max / tau_nodes
-    R, dR, _ = _lag_sums(S, om, 0.0, dt, tau_nodes + 1)
-    a = -dR / lam2
-    ue = sig * w / wp
-    b = ue * (R / lam0 - 1.0)
-    conv = car.k1 * _convolution_matrix(car, dt, tau_nodes)
-    au, bu = a + conv @ a, b + conv @ b
-    flight = _mean_duration(au, bu, lam2, dt)
-    excursion = _mean_duration(a, b, lam2, dt)
+    lags = _lag_sums(S, om, 0.0, dt, tau_nodes + 1)
+    xg, wg = np.polynomial.legendre.leggauss(ETA_NODES)
+    top = 7.0 * jnp.sqrt(lam2)
+    eta = 0.5 * (xg + 1.0) * top
+    w_eta = 0.5 * wg * top * eta / lam2 * jnp.exp(-(eta**2) / (2.0 * lam2))
+    # the unilateral gap g_u = g_b + h_w * (k1 g_b) (the bilateral tire's pull removed)
+    K = car.k1 * _convolution_matrix(car, dt, tau_nodes)
+    K1 = car.k1 * _convolution_matrix(car, dt, tau_nodes, wheel_impulse_velocity)
+    eye = jnp.eye(tau_nodes + 1)
+    surv, _, _ = _first_crossing(lags, lam0, lam2, ue, eta, eye + K, K1, dt)
+    flight = _duration(surv, w_eta, dt)
+    surv_b, _, _ = _first_crossing(lags, lam0, lam2, ue, eta, eye, 0.0 * eye, dt)
+    excursion = _duration(surv_b, w_eta, dt)
     tension = jax.scipy.special.ndtr(-w)
     change = jnp.zeros_like(rate)
     if touchdown:
-        change = _touchdown_change(
-            car, kappa, S, om, lam0, lam2, ue, au, bu, dt, ETA_NODES, AFTER_NODES
-        )
+        change = _mean_path_touchdown(car, kappa, S_eq, om, sig * w / wp, tau_nodes)
     lift = rate / (1.0 - change)
     air = lift * flight
     valid = jnp.isfinite(air) & (air >= 0) & (air < 1) & (change > -1) & (change < 0.5)
