@@ -267,7 +267,12 @@ def test_executable_cache_serves_the_fit(logs, tmp_path):
     in fresh processes as a user runs it: (a) without it, (b) building the fit's programs,
     (c) loading them (no file rewritten, no fit program traced: each is traced as ``flat``
     when built). The three JSON results hold the same estimates, standard errors and loss,
-    bit for bit: the same programs, compiled once."""
+    bit for bit: the same programs, compiled once. Then (d, e) the same with
+    ``EQX_ON_ERROR=raise`` (`python -m qcar_jax.cli`, or a user's setting): its programs
+    are keyed apart, and those without checks are the same HLO as (b)'s, already in JAX's
+    persistent cache. They must be compiled afresh all the same: an executable that JAX's
+    cache served serializes without its kernels, and (e) loading it failed with "Function
+    ... not found" until `_build` reset JAX's cache state around its compilation."""
     import os
     import subprocess
     import sys
@@ -277,11 +282,12 @@ def test_executable_cache_serves_the_fit(logs, tmp_path):
     exe_dir = tmp_path / "cache" / "executables"
     args = ["fit", str(logs / "a.csv"), "--init", "k1=2.6e5,k2=1.4e4,c2=1950,mu1=7e5", "--quiet"]
     docs, traced, stamps = [], [], []
-    for i, mode in enumerate(["off", "on", "on"]):
+    modes = [("off", "nan"), ("on", "nan"), ("on", "nan"), ("on", "raise"), ("on", "raise")]
+    for i, (mode, on_error) in enumerate(modes):
         out = tmp_path / f"{i}.json"
         p = subprocess.run(
             [sys.executable, "-m", "qcar_jax.cli", *args, "--out", str(out)],
-            env=dict(env, QCAR_EXECUTABLE_CACHE=mode),
+            env=dict(env, QCAR_EXECUTABLE_CACHE=mode, EQX_ON_ERROR=on_error),
             capture_output=True,
             text=True,
             timeout=600,
@@ -292,5 +298,10 @@ def test_executable_cache_serves_the_fit(logs, tmp_path):
         stamps.append({f.name: f.stat().st_mtime_ns for f in exe_dir.glob("*.exe")})
     assert stamps[0] == {} and len(stamps[1]) >= 3 and stamps[2] == stamps[1], stamps
     assert traced[0] == 0 and traced[1] == len(stamps[1]) and traced[2] == 0, traced
+    assert len(stamps[3]) > len(stamps[1]) and stamps[4] == stamps[3], stamps
+    assert traced[4] == 0, traced
     for key in ("params", "stderr", "loss"):
         assert docs[0][key] == docs[1][key] == docs[2][key], key
+        assert docs[3][key] == docs[4][key], key
+    for name, value in docs[0]["params"].items():  # the checked programs: the same fit
+        assert docs[3]["params"][name] == pytest.approx(value, rel=1e-9), name

@@ -32,6 +32,7 @@ from pathlib import Path
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax.experimental.compilation_cache.compilation_cache import reset_cache
 from jax.experimental.serialize_executable import deserialize_and_load, serialize
 
 from ._arrays import is_concrete
@@ -152,13 +153,17 @@ def _build(fn: Callable, args: Sequence, path: Path, options):
 
     lowered = jax.jit(flat).lower(*args)
     # compiled afresh: an XLA:CPU executable that JAX's persistent cache loaded serializes
-    # without its kernels (loading it elsewhere fails: "Function ... not found")
+    # without its kernels (loading it elsewhere fails: "Function ... not found"). JAX
+    # decides once per process whether its cache is used, so switching the option off is
+    # not enough after the first compilation: the cache's state is reset around it too.
     previous = jax.config.jax_enable_compilation_cache
+    reset_cache()
     jax.config.update("jax_enable_compilation_cache", False)
     try:
         compiled = lowered.compile(options)
     finally:
         jax.config.update("jax_enable_compilation_cache", previous)
+        reset_cache()
     tree = trees[0]
     try:
         payload, in_tree, out_tree = serialize(compiled)
