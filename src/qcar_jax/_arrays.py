@@ -20,9 +20,26 @@ def as_float_array(x) -> jax.Array:
     a Python float and an array of the same value share one jit cache entry.
     Use as ``eqx.field(converter=as_float_array)`` and at public boundaries.
     """
-    if isinstance(x, (int, float)):  # a host number: placed without a compiled conversion
+    if _is_host(x):  # placed without a compiled conversion (`to_device`)
         return jax.device_put(np.asarray(x, dtype=jax.dtypes.canonicalize_dtype(float)))
     return jnp.asarray(x, dtype=float)
+
+
+def _is_host(x) -> bool:
+    return isinstance(x, (int, float, bool, np.ndarray, np.generic, list, tuple))
+
+
+def to_device(x, dtype=None) -> jax.Array:
+    """Host data (a NumPy array, a Python or NumPy number, a list of numbers) as a JAX
+    array, by a transfer: ``jnp.asarray`` of host data compiles a small conversion
+    program per shape and dtype (10-50 ms each in a fresh process, even from JAX's
+    persistent cache), which adds up in the host-side setup of a fit. JAX arrays and
+    tracers go through ``jnp.asarray``. The result is strongly typed (a Python float
+    gives float64, not a weak type), with JAX's canonical dtype."""
+    if not _is_host(x):
+        return jnp.asarray(x, dtype=dtype)
+    a = np.asarray(x, dtype=dtype)
+    return jax.device_put(a.astype(jax.dtypes.canonicalize_dtype(a.dtype), copy=False))
 
 
 def is_concrete(tree) -> bool:

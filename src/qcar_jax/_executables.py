@@ -35,7 +35,7 @@ import jax.numpy as jnp
 from jax.experimental.compilation_cache.compilation_cache import reset_cache
 from jax.experimental.serialize_executable import deserialize_and_load, serialize
 
-from ._arrays import is_concrete
+from ._arrays import is_concrete, to_device
 from ._io import atomic_write_bytes
 
 try:  # binds the LAPACK kernels (`_prepare_runtime`)
@@ -114,7 +114,7 @@ def _environment_digest() -> str:
 
 
 def _digest(key: Hashable, args: Sequence) -> str:
-    sig = tuple((a.shape, str(a.dtype), repr(a.sharding)) for a in args)
+    sig = tuple((a.shape, str(a.dtype), a.weak_type, repr(a.sharding)) for a in args)
     devices = tuple((d.platform, d.device_kind, d.id) for d in jax.devices())
     x64 = bool(jax.config.jax_enable_x64)
     text = repr((key, sig, devices, x64, _environment_digest()))
@@ -222,7 +222,7 @@ def filter_jit(fn: Callable) -> Callable:
         text = repr((treedef, [_stable_text(x) for x in jax.tree.leaves(static)]))
         if " at 0x" in text or not is_concrete(leaves):  # unstable key, or inside a trace
             return jitted(*args, **kwargs)
-        leaves = [jnp.asarray(x) for x in leaves]
+        leaves = [to_device(x) for x in leaves]
 
         def flat(*xs):
             a, k = eqx.combine(jax.tree.unflatten(treedef, xs), static)
@@ -242,7 +242,7 @@ def jit(fn: Callable) -> Callable:
     def wrapper(*args):
         if not enabled():
             return jitted(*args)
-        return cached(*jax.tree.map(jnp.asarray, args))
+        return cached(*jax.tree.map(to_device, args))
 
     return wrapper
 

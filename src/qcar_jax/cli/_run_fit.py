@@ -7,8 +7,6 @@ from __future__ import annotations
 import math
 import time
 
-import optimistix as optx
-
 from .._errors import QcarInputError
 from .._io import write_json
 from .._progress import Progress
@@ -151,6 +149,8 @@ def _run_fit(args, car, logs, fit_names, init, road, t0) -> None:
     """One vehicle's fit with progress; writes the JSON document and the plot."""
     optimizer = args.optimizer
     if optimizer == "gn":
+        import optimistix as optx  # here, not at import: only this optimizer needs it
+
         optimizer = optx.GaussNewton(rtol=1e-10, atol=1e-12)
     steps = args.steps
     total = steps or (2000 if args.optimizer == "adam" else 100)

@@ -42,6 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._arrays import to_device
 from .._executables import filter_jit
 from ._grid_model import ground_velocity, rk4_interval, simulate_on_grid, stage_inputs
 from ._logs import model_channels
@@ -281,7 +282,7 @@ def with_profile(prob: Problem, zetas: dict) -> Problem:
     replaced (the model is then driven by the estimated profile)."""
     logs = list(prob.logs)
     for k, z in zetas.items():
-        logs[k] = dataclasses.replace(logs[k], z=jnp.asarray(z))
+        logs[k] = dataclasses.replace(logs[k], z=to_device(z, float))
     return dataclasses.replace(prob, logs=tuple(logs))
 
 
@@ -327,13 +328,13 @@ def schur_terms(prob: Problem, u, r, J, s: dict, warm: dict | None = None) -> Sc
         lg = prob.logs[k]
         N, C = lg.n_samples, len(lg.channels)
         sz = lg.sigma_z
-        tan = tangent(prob, jnp.asarray(u), k)
+        tan = tangent(prob, to_device(u, float), k)
         W = np.concatenate([J[rows[k]].T, r[rows[k]][None]]).reshape(P + 1, N, C)
         add = np.zeros((P + 1, N))
         add[P] = s[k]
         X0 = np.zeros((P + 1, N)) if warm is None or k not in warm else warm[k]
-        tol = jnp.asarray(np.r_[np.full(P, CG_TOL), CG_TOL_STEP])
-        out = profile_solve(tan, sz, jnp.asarray(W), jnp.asarray(add), jnp.asarray(X0), tol)
+        tol = to_device(np.r_[np.full(P, CG_TOL), CG_TOL_STEP])
+        out = profile_solve(tan, sz, to_device(W, float), to_device(add), to_device(X0, float), tol)
         R, X, it, dg, res = (np.asarray(a) for a in out)
         # R^T D^-1 R to second order in the error of X: R X^T + X res^T (res = R - D X)
         M = R @ X.T + X @ res.T
@@ -466,7 +467,7 @@ def shift_joint(prob: Problem, terms: SchurTerms, J, delta, cov_u):
     for k, tan in terms.tangents.items():
         lg = prob.logs[k]
         N, C = lg.n_samples, len(lg.channels)
-        w = sigma_jzt(tan, lg.sigma_z, jnp.asarray(delta[rows[k]].reshape(N, C)))
+        w = sigma_jzt(tan, lg.sigma_z, to_device(np.asarray(delta[rows[k]]).reshape(N, C), float))
         # B D^-1 w = (D^-1 B^T)^T w: the solves XB of `schur_terms`, no new one
         g = g - terms.XB[k] @ np.asarray(w)
     return -cov_u @ g
@@ -475,7 +476,7 @@ def shift_joint(prob: Problem, terms: SchurTerms, J, delta, cov_u):
 def _physical(prob: Problem, u, cov_u):
     """The parameter block of a covariance in u, in SI units squared."""
     P = prob.n_params
-    car, _ = prob.unpack(jnp.asarray(u))
+    car, _ = prob.unpack(to_device(u, float))
     D = np.asarray(prob.transform.scales(car))
     return cov_u[:P, :P] * np.outer(D, D)
 
@@ -515,7 +516,7 @@ def eiv_uncertainty(sol: dict, identifiability) -> dict:
     prob, u, r, J, terms = sol["problem"], sol["u"], sol["r"], sol["J"], sol["terms"]
     cov_joint_u = inverse_information(terms.S)
     ref = dataclasses.replace(prob, substeps=2 * prob.substeps, ground="local6")
-    delta = r - np.asarray(residuals_jit(jnp.asarray(u, dtype=float), ref))
+    delta = r - np.asarray(residuals_jit(to_device(u, float), ref))
     du = np.zeros(len(u))
     if np.all(np.isfinite(delta)):
         du = shift_joint(prob, terms, J, delta, cov_joint_u)

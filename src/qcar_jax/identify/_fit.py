@@ -20,9 +20,9 @@ import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
 
-import jax.numpy as jnp
 import numpy as np
 
+from .._arrays import to_device
 from .._checks import warn_if_float32
 from .._errors import QcarInputError
 from .._executables import filter_jit
@@ -122,7 +122,7 @@ class _Solver:
         for stage, frac in enumerate(CONTINUATION):
             if stage < stage0:
                 continue
-            cut = tuple(jnp.asarray(max(int(lg.n_samples * frac), 8)) for lg in self.logs)
+            cut = tuple(to_device(max(int(lg.n_samples * frac), 8)) for lg in self.logs)
             u_c, it, _ = run_least_squares(
                 self.optimizer,
                 u_c,
@@ -208,9 +208,10 @@ def _start_unknowns(prob: Problem, ckpt, logs, start, warnings):
         raise QcarInputError(
             f"too few samples: {n_res} measured values for {prob.n_unknowns} unknowns"
         )
-    u0 = jnp.zeros(prob.n_unknowns)
+    u0 = np.zeros(prob.n_unknowns)
     if ckpt is not None and ckpt["u"].shape == u0.shape:
-        u0 = u0.at[prob.n_params :].set(jnp.asarray(ckpt["u"][prob.n_params :]))
+        u0[prob.n_params :] = np.asarray(ckpt["u"][prob.n_params :])
+    u0 = to_device(u0)
     # a start that escapes the well: retry from a safer (less nonlinear) start
     return _safe_start(prob, u0, start, warnings)
 
@@ -366,7 +367,7 @@ def tension_warning(prob: Problem, u) -> str | None:
         return None
     worst, t_at = 0.0, None
     for k, lg in enumerate(prob.logs):
-        x1 = np.asarray(_tire_elongation(prob, jnp.asarray(u, dtype=float), k))
+        x1 = np.asarray(_tire_elongation(prob, to_device(u, float), k))
         x1 = x1[np.asarray(lg.weight) > 0]
         if x1.size and np.nanmax(x1) > worst:
             worst, t_at = float(np.nanmax(x1)), float(np.asarray(lg.t)[int(np.nanargmax(x1))])
@@ -404,7 +405,7 @@ def _plain_joint_bound(prob, u, r, J, unc) -> None:
         return
     S = joint_information(prob, u, r, J).S
     P = prob.n_params
-    car, _ = prob.unpack(jnp.asarray(u))
+    car, _ = prob.unpack(to_device(u, float))
     D = np.asarray(prob.transform.scales(car))
     unc["cov_joint"] = inverse_information(S)[:P, :P] * np.outer(D, D)
 

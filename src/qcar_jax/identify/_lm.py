@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._arrays import is_concrete, to_device
 from .._executables import jit
 
 LAM0 = 1e-3
@@ -75,16 +76,16 @@ def lm_init(u, terms, lam=LAM0) -> LMState:
     the Jacobian is not finite)."""
     loss, A, g, finite = terms
     return LMState(
-        u=jnp.asarray(u),
-        loss=jnp.asarray(loss),
-        A=jnp.asarray(A),
-        g=jnp.asarray(g),
-        lam=jnp.asarray(lam) + jnp.asarray(0.0),
-        nu=jnp.asarray(2.0),
-        iteration=jnp.asarray(0),
-        done=~jnp.asarray(finite),
-        converged=jnp.asarray(False),
-        accepted=jnp.asarray(False),
+        u=to_device(u, float),
+        loss=to_device(loss, float),
+        A=to_device(A, float),
+        g=to_device(g, float),
+        lam=to_device(lam, float),
+        nu=to_device(2.0),
+        iteration=to_device(0),
+        done=to_device(np.logical_not(finite)) if is_concrete(finite) else ~finite,
+        converged=to_device(False),
+        accepted=to_device(False),
     )
 
 

@@ -45,6 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._arrays import to_device
 from .._errors import QcarInputError
 from .._io import atomic_write_bytes, check_columns, csv_text, read_table
 from ..model._equations import output_channels
@@ -211,12 +212,12 @@ def make_log(
         sig.append(max(s, _noise_floor(cols[c])) if (c != "z" or s > 0) else 0.0)
     y = np.column_stack([cols[c] for c in order])
     return Log(
-        t=jnp.asarray(t),
-        z=jnp.asarray(z),
-        y=jnp.asarray(y),
-        weight=jnp.ones(len(t)),
-        sigma=jnp.asarray(sig[1:]),
-        sigma_z=jnp.asarray(sig[0]),
+        t=to_device(np.asarray(t, dtype=float)),
+        z=to_device(np.asarray(z, dtype=float)),
+        y=to_device(np.asarray(y, dtype=float)),
+        weight=to_device(np.ones(len(t))),
+        sigma=to_device(np.asarray(sig[1:], dtype=float)),
+        sigma_z=to_device(float(sig[0])),
         channels=order,
         name=name,
         vehicle=vehicle,

@@ -16,7 +16,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import optimistix as optx
 
 from .._errors import QcarInputError
 from ._lm import lm_host
@@ -64,6 +63,8 @@ def optimizer_name(opt) -> str:
 def optx_solve(u0, prob: Problem, solver, max_steps: int):
     """An optimistix least-squares solve of the residuals from ``u0``: (u,
     successful, steps)."""
+    import optimistix as optx  # here, not at import: only these solvers need it
+
     sol = optx.least_squares(
         residuals, solver, u0, args=prob, max_steps=max_steps, throw=False, options={"jac": "fwd"}
     )
@@ -77,6 +78,8 @@ def run_least_squares(optimizer, u, prob: Problem, steps, xtol, ftol, callback, 
     if optimizer == "lbfgs":
         return run_lbfgs(u, prob, steps, xtol, ftol, callback, it0, on_iterate)
     if not isinstance(optimizer, str):
+        import optimistix as optx  # here, not at import (0.2 s): LM and L-BFGS run without it
+
         if not isinstance(optimizer, optx.AbstractLeastSquaresSolver):
             raise QcarInputError(f"unsupported optimizer {optimizer!r}")
         u_new, ok, n = optx_solve(jnp.asarray(u), prob, optimizer, steps)

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._arrays import to_device
 from .._errors import QcarInputError
 from .._executables import filter_jit
 from ..model._car import PARAM_NAMES, QuarterCar, validate
@@ -197,7 +198,7 @@ def evaluate(u, prob: Problem):
     """Weighted residuals and their Jacobian at ``u`` as host arrays (one
     compiled function per problem structure, shared by every stage of a fit:
     new values, cutoffs and start points never recompile)."""
-    r, J = residuals_and_jacobian_jit(jnp.asarray(u, dtype=float), prob)
+    r, J = residuals_and_jacobian_jit(to_device(u, float), prob)
     return np.asarray(r), np.asarray(J)
 
 
@@ -275,8 +276,11 @@ def auto_substeps(car: QuarterCar, logs: Sequence[Log], *, target: float = 0.05)
     """RK4 steps per sample interval so that omega_max * dt <= ``target``, with
     omega_max 1.3 x the start's linear wheel-hop frequency about x = 0 (an upper
     bound for the fit's excursions). RK4's error then is far below the noise."""
-    w1, w2 = car.linear_frequencies("origin")
-    wmax = 1.3 * float(max(w1, w2))
+    # the larger root of det(K - w^2 M) = 0 about x = 0 (`linear_frequencies("origin")`),
+    # in NumPy on the host: the car's numbers are concrete here
+    m1, m2, k1, k2 = (float(getattr(car, n)) for n in ("m1", "m2", "k1", "k2"))
+    K_over_M = np.array([[(k1 + k2) / m1, -k2 / m1], [-k2 / m2, k2 / m2]])
+    wmax = 1.3 * float(np.sqrt(np.max(np.linalg.eigvals(K_over_M).real)))
     hmax = max(float(np.max(np.diff(np.asarray(lg.t)))) for lg in logs)
     return max(1, int(math.ceil(hmax * wmax / target)))
 
@@ -318,12 +322,12 @@ def build_problem(
         # names are static: stripped so that logs of one shape share compiled code
         logs=tuple(dataclasses.replace(lg, name="", vehicle=None) for lg in logs),
         roads=tuple(roads),
-        n_valid=tuple(jnp.asarray(int(np.sum(np.asarray(lg.weight) > 0))) for lg in logs),
-        cutoff=tuple(jnp.asarray(lg.n_samples) for lg in logs),
-        y0_ref=tuple(jnp.zeros(4) for _ in logs),
-        off_ref=tuple(jnp.zeros(len(lg.channels)) for lg in logs),
+        n_valid=tuple(to_device(int(np.sum(np.asarray(lg.weight) > 0))) for lg in logs),
+        cutoff=tuple(to_device(lg.n_samples) for lg in logs),
+        y0_ref=tuple(to_device(np.zeros(4)) for _ in logs),
+        off_ref=tuple(to_device(np.zeros(len(lg.channels))) for lg in logs),
         off_scale=tuple(
-            jnp.asarray(np.maximum(np.std(np.asarray(lg.y), axis=0), 1e-300) * 1e-2) for lg in logs
+            to_device(np.maximum(np.std(np.asarray(lg.y), axis=0), 1e-300) * 1e-2) for lg in logs
         ),
         fit_initial_state=bool(fit_initial_state),
         fit_offsets=bool(fit_offsets),

@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._arrays import to_device
 from .._executables import filter_jit
 from ..model._unknowns import ParameterTransform
 from ._problem import Problem, evaluate, log_residuals, replace, residuals_jit
@@ -70,7 +71,7 @@ def model_error_shift(u, prob: Problem, r, J):
     the least-squares estimate moves by delta_u = -(J^T J)^-1 J^T delta because
     of it. Returns delta_u (zeros when the reference is not finite)."""
     ref = replace(prob, substeps=2 * prob.substeps, ground="local6", integrator="rk4")
-    r_ref = np.asarray(residuals_jit(jnp.asarray(u, dtype=float), ref))
+    r_ref = np.asarray(residuals_jit(to_device(u, float), ref))
     delta = np.asarray(r) - r_ref
     if not np.all(np.isfinite(delta)):
         return np.zeros(J.shape[1])
@@ -90,12 +91,12 @@ def _z_noise_terms(u, prob: Problem, J, z_noise: bool):
         n_used += int(np.sum(np.asarray(lg.weight) > 0)) * len(lg.channels)
         sz = float(lg.sigma_z)
         if z_noise and prob.roads[k] is None and sz > 0:
-            A = np.asarray(z_products(u, prob, k, jnp.asarray(J[row : row + m])))
+            A = np.asarray(z_products(u, prob, k, to_device(J[row : row + m], float)))
             B += sz**2 * (A @ A.T)
             # Hutchinson estimate of trace(J_z J_z^T) from random-sign probes
             # (same shapes as J: no new compilation)
             probe = rng.choice([-1.0, 1.0], size=J[row : row + m].shape)
-            Ap = np.asarray(z_products(u, prob, k, jnp.asarray(probe)))
+            Ap = np.asarray(z_products(u, prob, k, to_device(probe, float)))
             extra += sz**2 * float(np.mean(np.sum(Ap**2, axis=1)))
         row += m
     return B, extra, n_used
@@ -214,7 +215,7 @@ def input_noise_bias(u, prob: Problem, r, J, *, probes: int = 16, seed: int = 0)
             nv = int(prob.n_valid[k])
             v = np.zeros(lg.n_samples)
             v[:nv] = rng.choice([-1.0, 1.0], size=nv)
-            dz = float(lg.sigma_z) * jnp.asarray(v)
+            dz = to_device(float(lg.sigma_z) * np.asarray(v, dtype=float))
             gs = []
             for sign in (1.0, -1.0):
                 lk = dataclasses.replace(lg, z=lg.z + sign * dz)
@@ -244,8 +245,8 @@ def apply_bias_correction(u, prob: Problem, r, J, unc, enabled, warnings, probes
         )
         return u, r, J, unc, {}
     unc_new = fit_uncertainty(u_new, prob, z_noise=True, rj=(r_new, J_new), extra_cov_u=cdu)
-    car0, _ = prob.unpack(jnp.asarray(u))
-    car1, _ = prob.unpack(jnp.asarray(u_new))
+    car0, _ = prob.unpack(to_device(u, float))
+    car1, _ = prob.unpack(to_device(u_new, float))
     bias = {n: float(getattr(car1, n)) - float(getattr(car0, n)) for n in prob.fit}
     se = np.sqrt(np.maximum(np.diag(unc_new["cov"]), 0))
     big = [

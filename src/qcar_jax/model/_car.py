@@ -236,6 +236,12 @@ def _mu1_limit(p):
     return p.k1**2 / (4.0 * _weight(p))
 
 
+def host_mu1_limit(car: QuarterCar) -> float:
+    """`QuarterCar.mu1_limit` of a concrete, unbatched car as a Python float, computed on
+    the host (no JAX dispatch)."""
+    return float(_mu1_limit(SimpleNamespace(**{k: float(getattr(car, k)) for k in PARAM_NAMES})))
+
+
 def validate(car: QuarterCar) -> QuarterCar:
     """Check concrete (host) parameter values; raise `QcarInputError` naming the bad one.
 

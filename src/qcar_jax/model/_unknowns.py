@@ -23,8 +23,9 @@ from collections.abc import Mapping, Sequence
 import equinox as eqx
 import jax.numpy as jnp
 
+from .._arrays import to_device
 from .._errors import QcarInputError
-from ._car import QuarterCar
+from ._car import QuarterCar, host_mu1_limit
 
 LOG_PARAMS = ("k1", "k2", "c2")
 """Parameters optimised as log(p / p_ref)."""
@@ -59,8 +60,8 @@ class ParameterTransform(eqx.Module):
                 f"transformable parameters: {', '.join(TRANSFORMABLE)}"
             )
         return cls(
-            ref=jnp.asarray([float(getattr(car, n)) for n in names]),
-            mu_scale=jnp.asarray(float(car.mu1_limit())),
+            ref=to_device([float(getattr(car, n)) for n in names], float),
+            mu_scale=to_device(host_mu1_limit(car)),
             names=names,
         )
 
