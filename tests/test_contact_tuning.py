@@ -47,7 +47,7 @@ from qcar_jax.ride._tuning import make_problem, raise_if_infeasible
 #: predicted airborne fraction is 0.03; both constraints active, docs/tuning.md). Kept as
 #: numbers: the tuning's compilation takes minutes; `test_tuned_design_on_liftoff_limit`
 #: checks that it is on both constraints.
-TUNED = {"k2": 11772.0, "c2": 780.6946499023433}
+TUNED = {"k2": 11772.0, "c2": 772.944194767536}
 #: validation simulation [s] per road realisation (5 batches of 50 s after a 5 s
 #: transient, longer than the ~7 s beat of the 400 road sinusoids); over four realisations
 #: the batch-means standard error of the airborne fraction is ~1.7 % of it
@@ -154,10 +154,10 @@ def test_airborne_fraction_against_unilateral_simulation(tuned_car, case):
     the lift-off rate and the mean flight, pooled over 4 x 5 batches (the realisations
     are independent, so the batch-means standard error is honest), within 3 standard
     errors of the frequency-domain predictions (`ride._liftoff`). "tuned": the design of
-    the lift-off constraint (measured 1.8 s.e. below the prediction); "linear tire": the
-    passenger preset with mu1 = 0 (measured 0.019629 +- 0.00036 against 0.019642
-    predicted; the previous mean-path flight predicted 0.01658, 8.4 s.e. low; its mean
-    flight was 14 s.e. short). rtol 1e-9: at 1e-6 a graze
+    the lift-off constraint (measured 0.02964 +- 0.00049 against 0.03000, 0.7 s.e.; 0.3
+    s.e. on 24 roads, docs/tuning.md); "linear tire": the passenger preset with mu1 = 0
+    (measured 0.019629 +- 0.00036 against 0.019569 predicted, 0.2 s.e.; the previous
+    mean-path flight predicted 0.01658, 8.4 s.e. low, its mean flight 14 s.e. short). rtol 1e-9: at 1e-6 a graze
     shorter than a step goes uncounted, 2.4 % of the lift-offs on this road
     (docs/tuning.md). The measured rate is below Rice's upcrossing rate (the touchdown
     term's deficit; 1.7 % on 4000 s of simulation, docs/tuning.md)."""
@@ -191,10 +191,10 @@ def test_airborne_fraction_against_unilateral_simulation(tuned_car, case):
 @pytest.mark.slow
 def test_touchdown_term_gradient(road_d, tuned_car):
     """The touchdown term is differentiable: d(airborne fraction)/d c2 by reverse mode
-    against central differences (h = 1e-4 c2; measured 7.5e-6 relative: Delta's flight
-    end moves on the tau grid, a step that differences see and the derivative does not),
-    and Delta is a deficit of about 1 % (the wheel that flew lifts off less often one
-    wheel-hop period later)."""
+    against central differences (h = 1e-4 c2; measured 1e-7 relative, and 1e-5 for
+    h = 1e-3 to 1e-6: no steps), and Delta is a deficit of about 3 % (the wheel that flew
+    lifts off less often one wheel-hop period later; 2.2 +- 0.3 % in simulation,
+    docs/tuning.md)."""
     _, sp = road_d
 
     def frac(c2):
@@ -206,7 +206,7 @@ def test_touchdown_term_gradient(road_d, tuned_car):
     fd = (float(f(c2 * (1 + 1e-4))) - float(f(c2 * (1 - 1e-4)))) / (2e-4 * c2)
     assert g == pytest.approx(fd, rel=1e-4)
     change = float(flight_statistics(tuned_car, sp).touchdown_change)
-    assert -0.02 < change < -0.005, change
+    assert -0.05 < change < -0.015, change
 
 
 def test_liftoff_model_outside_its_range(road_d, tuned_car, eqx_raise):

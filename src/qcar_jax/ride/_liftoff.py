@@ -45,37 +45,42 @@ intensity of the conditioned Gaussian g_u (the first-crossing approximation), an
 
 The same with g_b gives the bilateral excursion, whose exact mean is P(xi1 > u)/nu
 (`FlightStatistics.excursion_ratio` compares them: within 1 % on class D, where the
-conditional mean path alone is 10 % short). The mean path alone, with the equilibrium's
-kappa and the translation level, is what the touchdown term below uses.
+conditional mean path alone is 10 % short).
 
 **After the touchdown** the unilateral wheel is not the bilateral one: it differs by the
 response of the car in contact (wheel compliance G(s), `frequency_responses`) to the
-tension the bilateral tire exerted in flight, delta = G * (k1 g_u) on [0, T_flight].
-Here g_u is the mean path eta a_u + b_u of the car linearised at equilibrium, (a_u, b_u)
-= (I + k1 h_w *)(a, b) with kappa's R and the translation level u_e = sigma w / w', and
-the flight lasts until that path first returns to 0. (Feeding it the first-crossing
-flight instead brought Delta within 0.5 % of simulation on class D, but made it unstable
-for stiff, lightly damped suspensions and on class E.) The sum is exact for the
-linearised car: a sum over the four contact poles p_j with residues r_j,
-delta(t) = Re sum_j r_j e^{p_j t} int e^{-p_j s} k1 g_u(s) ds once the flight is over.
+tension the bilateral tire exerted in flight. On the car linearised at lift-off, the
+mean tension of the flights still airborne at tau is k1 E[g_u | g_u > 0] S(tau | eta)
+(the Gaussian's conditional mean above 0), and its causal response is a sum over the
+four contact poles p_j with residues r_j,
+delta(t) = Re sum_j r_j e^{p_j t} int_0^t e^{-p_j s} k1 E[g_u | g_u > 0] S ds.
 Later lift-offs are upcrossings of the shifted process: Rice's conditional intensity of an
 upcrossing at lag t given the upcrossing (u, eta) at 0 (the Gaussian pair (xi1, xi1') at
-t conditioned on (u, eta)), with the conditional mean shifted by (delta, delta') and 0 in
-flight, against the same without the shift (the bilateral second-order product density),
-integrated over t and over eta (Rayleigh), gives the change Delta in the expected number
+t conditioned on (u, eta)), with the conditional mean shifted by (delta, delta'),
+counted only once the wheel is down (weight 1 - S(t | eta)), against the same
+without the shift (the bilateral second-order product density), integrated over t (the
+wheel-hop ring-down) and over eta (Rayleigh), gives the change Delta in the expected number
 of later lift-offs per lift-off (negative: the wheel that flew comes down harder and
 lifts off less often one wheel-hop period later). Each lift-off changing the later ones by
 Delta, the stationary rate is
 
     nu_lift = nu_Rice / (1 - Delta)
 
-(Delta ~ -1 % on class D roads; the flight swallowing later upcrossings is part of it).
+(Delta ~ -3 % on class D roads; the flight swallowing later upcrossings is part of it).
+Two earlier forms fell short: delta from the conditional mean path of the car
+linearised at equilibrium, cut at that path's end, gave Delta about half the simulated
+one on class D. Integrating the lags over the slowest pole's decay as well made the
+mean-field delta unstable for stiff, lightly damped suspensions. For the very lightest
+damping (body-mode damping ratio below about 0.04, e.g. k2 >= 7.5e4 N/m with c2 <= 400
+N s/m on the passenger car, class D at 20 m/s) Delta still falls below -1, and the
+entry-point check says the model does not apply.
 
 Checked against simulation (docs/tuning.md, "Across cars and roads": seven cars and
 roads, eight 255 s road realisations each, located switches at rtol 1e-9): the airborne
-fraction within 2.8 %, the mean flight within 2.2 %, the lift-off rate within 3.5 %
-(ISO D and E, mu1 from 0 to the preset's, c2 778 and 1500 N s/m). At twice the preset's
-mu1 the first-order tension probability itself is 36 % high.
+fraction within 3.2 % (within 0.4 % on class D at c2 = 778 N s/m), the mean flight
+within 2.2 %, the lift-off rate within 4 % (ISO D and E, mu1 from 0 to the preset's, c2
+778 and 1500 N s/m). At twice the preset's mu1 the first-order tension probability
+itself is 36 % high.
 
 Grids: R, R' by Gauss-Legendre in ln f on the band (``nodes``); tau on ``tau_nodes``
 uniform steps up to 4 ballistic flight times 2 E[eta] m1/W; h_w in closed form
@@ -84,7 +89,7 @@ intensity's integral and E[T] by the trapezoidal rule (200 -> 400 steps: the air
 fraction +0.35 %, 400 -> 800: +0.05 %); eta on `ETA_NODES` Gauss-Legendre nodes up to
 7 sqrt(lambda2), in the flight and in Delta; the lag t of Delta by the
 trapezoidal rule on two uniform segments, `AFTER_NODES[0]` up to 4 / (the wheel-hop
-pair's decay rate) and `AFTER_NODES[1]` on from there to 5 / (the slowest pole's decay
+pair's decay rate) (at least two tau spans) and `AFTER_NODES[1]` on from there to 2 / (that
 rate) more.
 Pure, jit/vmap/grad-able in the car and the spectrum.
 """
@@ -117,7 +122,7 @@ OUTSIDE_MODEL = (
     "(simulate with contact='unilateral')"
 )
 #: trapezoidal nodes of the lag after a lift-off: up to 4 wheel-hop decay times, then
-#: 5 decay times of the slowest pole
+#: 2 more
 AFTER_NODES = (400, 200)
 
 
@@ -209,10 +214,11 @@ def _toeplitz(v, odd: bool):
 
 def _first_crossing(lags, lam0, lam2, ue, eta, A, B1, dt):
     """Survival S(tau | eta) (len(eta), n + 1) and mean and sd of the gap Y = A g_b on
-    the tau grid: Rice's downcrossing intensity of the Gaussian Y conditioned on the
-    lift-off (xi1 = ue, xi1' = eta) at 0, S = max(0, 1 - its integral) (the
-    first-crossing approximation). ``lags`` = (R, R', R'') at k dt; ``A``, ``B1``: Y =
-    A g_b, Y' = g_b' + B1 g_b (A = I, B1 = 0: the bilateral gap itself)."""
+    the tau grid (sd 0 where the conditioning still pins it), from Rice's downcrossing
+    intensity of the Gaussian Y conditioned on the lift-off (xi1 = ue, xi1' = eta) at 0:
+    S = max(0, 1 - its integral) (the first-crossing approximation). ``lags`` = (R, R',
+    R'') at k dt; ``A``, ``B1``: Y = A g_b, Y' = g_b' + B1 g_b (A = I, B1 = 0: the
+    bilateral gap itself)."""
     R, R1, R2 = lags
     C = _toeplitz(R, False) - jnp.outer(R, R) / lam0 - jnp.outer(R1, R1) / lam2
     Cd = _toeplitz(R1, True) - jnp.outer(R1, R) / lam0 - jnp.outer(R2, R1) / lam2
@@ -241,7 +247,7 @@ def _first_crossing(lags, lam0, lam2, ue, eta, A, B1, dt):
         [jnp.zeros_like(nu[:, :1]), jnp.cumsum(0.5 * (nu[:, 1:] + nu[:, :-1]) * dt, axis=1)],
         axis=1,
     )
-    return jnp.maximum(0.0, 1.0 - cum), m, sY
+    return jnp.maximum(0.0, 1.0 - cum), m, jnp.where(ok, sY, 0.0)
 
 
 def _duration(surv, w_eta, dt):
@@ -285,32 +291,34 @@ def _lags(S, om, t_hop, t_end, n: tuple[int, int]):
     return t, w, *sums
 
 
-def _touchdown_change(car, kappa, S, om, lam0, lam2, ue, au, bu, dt, eta_nodes, after_nodes):
+def _touchdown_change(car, kappa, S, om, lam0, lam2, ue, force, surv, eta, w_eta, dt, after):
     """Delta: the change in the expected number of later lift-offs per lift-off, the
     unilateral wheel against the bilateral one (module docstring, "After the
-    touchdown"). ``au, bu`` the mean-path flight gap on the tau grid of step ``dt``."""
-    n_tau = au.shape[0] - 1
+    touchdown"), for the car of tire stiffness ``kappa`` (PSD x weights ``S`` at ``om``,
+    level ``ue``). ``force`` (len(eta), n + 1): the mean tension of the flights still
+    airborne on the tau grid of step ``dt``; ``surv`` their survival there; ``after``
+    the lag nodes (`AFTER_NODES`)."""
+    n_tau = force.shape[1] - 1
     tau = dt * jnp.arange(n_tau + 1)
-    xg, wg = np.polynomial.legendre.leggauss(eta_nodes)
-    top = 7.0 * jnp.sqrt(lam2)
-    eta = 0.5 * (xg + 1.0) * top
-    w_eta = 0.5 * wg * top * eta / lam2 * jnp.exp(-(eta**2) / (2.0 * lam2))
-    gap = eta[:, None] * au[None, :] + bu[None, :]
-    # the flight on the mean path: until the gap first returns to 0
-    down = gap[:, 1:] <= 0
-    i_end = jnp.where(jnp.any(down, axis=1), jnp.argmax(down, axis=1) + 1, n_tau)
-    t_end = dt * i_end
-    force = car.k1 * jnp.where(jnp.arange(n_tau + 1)[None, :] < i_end[:, None], gap, 0.0)
-    # delta(t) = Re sum_j r_j e^{p_j t} F_j, F_j = int e^{-p_j s} k1 g_u(s) ds (the flight)
     p, _, r = compliance_residues(car, kappa)
-    w_tau = jnp.full(n_tau + 1, dt).at[0].multiply(0.5).at[-1].multiply(0.5)
-    F = (force * w_tau) @ jnp.exp(-p[None, :] * tau[:, None])
-    # lags: the wheel-hop pair's decay (the pole of largest modulus), then the slowest
-    decay = -p.real
-    t_hop = jnp.maximum(4.0 / decay[jnp.argmax(jnp.abs(p))], 2.0 * tau[-1])
-    t, wt, R, R1, R2 = _lags(S, om, t_hop, t_hop + 5.0 / jnp.min(decay), after_nodes)
+    # delta(t) = Re sum_j r_j e^{p_j t} F_j(t), F_j(t) = int_0^t e^{-p_j s} force(s) ds:
+    # the causal response of the car in contact (G's residues r_j at its poles p_j)
+    f = force[:, :, None] * jnp.exp(-p[None, None, :] * tau[None, :, None])
+    cum = jnp.concatenate(
+        [jnp.zeros_like(f[:, :1]), jnp.cumsum(0.5 * (f[:, 1:] + f[:, :-1]) * dt, axis=1)], axis=1
+    )
+    # lags: the wheel-hop ring-down (the decay of the pole of largest modulus)
+    hop = -p.real[jnp.argmax(jnp.abs(p))]
+    t_hop = jnp.maximum(4.0 / hop, 2.0 * tau[-1])
+    t, wt, R, R1, R2 = _lags(S, om, t_hop, t_hop + 2.0 / hop, after)
+
+    def at_lags(c):  # F_j(t) by linear interpolation (constant once the flights are over)
+        return jnp.interp(t, tau, c.real) + 1j * jnp.interp(t, tau, c.imag)
+
+    Ft = jax.vmap(jax.vmap(at_lags, in_axes=1, out_axes=1))(cum)  # (eta, lags, poles)
     E = jnp.exp(p[None, :] * t[:, None])
-    delta, ddelta = ((r * F) @ E.T).real, ((r * p * F) @ E.T).real
+    delta = jnp.einsum("j,etj,tj->et", r, Ft, E).real
+    ddelta = jnp.einsum("j,etj,tj->et", r * p, Ft, E).real  # sum_j r_j = 0: no force term
     m = ue * R / lam0 - eta[:, None] * R1 / lam2
     md = ue * R1 / lam0 - eta[:, None] * R2 / lam2
     c11 = lam0 - R**2 / lam0 - R1**2 / lam2
@@ -323,23 +331,9 @@ def _touchdown_change(car, kappa, S, om, lam0, lam2, ue, au, bu, dt, eta_nodes, 
         ey = sd * jax.scipy.stats.norm.pdf(mu / sd) + mu * jax.scipy.special.ndtr(mu / sd)
         return jnp.exp(-((ue - m) ** 2) / (2.0 * c11)) / jnp.sqrt(2.0 * jnp.pi * c11) * ey
 
-    after = jnp.where(t[None, :] < t_end[:, None], 0.0, intensity(m + delta, md + ddelta))
-    return w_eta @ ((after - intensity(m, md)) @ wt)
-
-
-def _mean_path_touchdown(car, kappa, S, om, ue, tau_nodes: int):
-    """Delta (`_touchdown_change`) on the Slepian mean path of the unilateral gap of the
-    car linearised at equilibrium (PSD x weights ``S`` at ``om``, level ``ue`` [m] of the
-    translation model): g_u = eta a_u + b_u, (a_u, b_u) = (I + k1 h_w *)(a, b), a =
-    -R'/lambda2, b = ue (R/R(0) - 1), on `TAU_SPAN` ballistic flights."""
-    lam0, lam2 = jnp.sum(S), jnp.sum(S * om**2)
-    tau_max = TAU_SPAN * 2.0 * jnp.sqrt(jnp.pi * lam2 / 2.0) * car.m1 / car.weight
-    dt = tau_max / tau_nodes
-    R, dR, _ = _lag_sums(S, om, 0.0, dt, tau_nodes + 1)
-    a, b = -dR / lam2, ue * (R / lam0 - 1.0)
-    conv = car.k1 * _convolution_matrix(car, dt, tau_nodes)
-    au, bu = a + conv @ a, b + conv @ b
-    return _touchdown_change(car, kappa, S, om, lam0, lam2, ue, au, bu, dt, ETA_NODES, AFTER_NODES)
+    # later lift-offs only once the wheel is down: weight 1 - S(t | eta)
+    landed = 1.0 - jax.vmap(lambda sv: jnp.interp(t, tau, sv, right=sv[-1]))(surv)
+    return w_eta @ ((landed * intensity(m + delta, md + ddelta) - intensity(m, md)) @ wt)
 
 
 @eqx.filter_jit  # one compiled program per call signature, also when called eagerly
@@ -391,14 +385,23 @@ def flight_statistics(
     K = car.k1 * _convolution_matrix(car, dt, tau_nodes)
     K1 = car.k1 * _convolution_matrix(car, dt, tau_nodes, wheel_impulse_velocity)
     eye = jnp.eye(tau_nodes + 1)
-    surv, _, _ = _first_crossing(lags, lam0, lam2, ue, eta, eye + K, K1, dt)
+    surv, m, sY = _first_crossing(lags, lam0, lam2, ue, eta, eye + K, K1, dt)
     flight = _duration(surv, w_eta, dt)
     surv_b, _, _ = _first_crossing(lags, lam0, lam2, ue, eta, eye, 0.0 * eye, dt)
     excursion = _duration(surv_b, w_eta, dt)
     tension = jax.scipy.special.ndtr(-w)
     change = jnp.zeros_like(rate)
     if touchdown:
-        change = _mean_path_touchdown(car, kappa, S_eq, om, sig * w / wp, tau_nodes)
+        # the mean tension of the flights still airborne: k1 E[g_u | g_u > 0] S
+        # (sY = 0 where the gap is still pinned by the conditioning: there it is m > 0)
+        pinned = sY <= 0
+        z = m / jnp.where(pinned, 1.0, sY)
+        mills = jnp.exp(jax.scipy.stats.norm.logpdf(z) - jax.scipy.special.log_ndtr(z))
+        mean_in_flight = jnp.where(pinned, jnp.maximum(m, 0.0), m + sY * mills)
+        force = car.k1 * mean_in_flight * surv
+        change = _touchdown_change(
+            car, kl, S, om, lam0, lam2, ue, force, surv, eta, w_eta, dt, AFTER_NODES
+        )
     lift = rate / (1.0 - change)
     air = lift * flight
     valid = jnp.isfinite(air) & (air >= 0) & (air < 1) & (change > -1) & (change < 0.5)
