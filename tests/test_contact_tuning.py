@@ -152,15 +152,17 @@ def test_airborne_fraction_against_unilateral_simulation(tuned_car, case):
     """Two cars with unilateral contact on four realisations (seeds 3-6) of the class D
     road at 20 m/s, `SIM_T` s each: the airborne fraction (from the located switches),
     the lift-off rate and the mean flight, pooled over 4 x 5 batches (the realisations
-    are independent, so the batch-means standard error is honest), within 3 standard
-    errors of the frequency-domain predictions (`ride._liftoff`). "tuned": the design of
+    are independent, so the batch-means standard error is honest), against the
+    frequency-domain predictions (`ride._liftoff`): the airborne fraction within one
+    standard error, the rate and the mean flight within three. "tuned": the design of
     the lift-off constraint (measured 0.02964 +- 0.00049 against 0.03000, 0.7 s.e.; 0.3
     s.e. on 24 roads, docs/tuning.md); "linear tire": the passenger preset with mu1 = 0
     (measured 0.019629 +- 0.00036 against 0.019569 predicted, 0.2 s.e.; the previous
-    mean-path flight predicted 0.01658, 8.4 s.e. low, its mean flight 14 s.e. short). rtol 1e-9: at 1e-6 a graze
-    shorter than a step goes uncounted, 2.4 % of the lift-offs on this road
-    (docs/tuning.md). The measured rate is below Rice's upcrossing rate (the touchdown
-    term's deficit; 1.7 % on 4000 s of simulation, docs/tuning.md)."""
+    mean-path flight predicted 0.01658, 8.4 s.e. low, its mean flight 14 s.e. short).
+    rtol 1e-9: at 1e-6 a graze shorter than a step goes uncounted, 2.4 % of the
+    lift-offs on this road (docs/tuning.md). The measured rate is below Rice's
+    upcrossing rate (the touchdown term's deficit; 2.6 % on 6000 s of simulation,
+    docs/tuning.md)."""
     car = tuned_car if case == "tuned" else QuarterCar.preset("passenger").replace(mu1=0.0)
     sp = RoadSpectrum.from_road(ISO8608.make("D", 20.0, 3, components=400))
     fs = flight_statistics(car, sp)
@@ -181,10 +183,13 @@ def test_airborne_fraction_against_unilateral_simulation(tuned_car, case):
             k = (lo >= a) & (lo < b)
             rate.append(k.sum() / (b - a))
             dur.append(np.mean(td[k] - lo[k]))
-    for vals, pred in ((air, fs.airborne_fraction), (rate, fs.liftoff_rate), (dur, fs.mean_flight)):
+    # the airborne fraction within one standard error (the issue's criterion), its two
+    # factors within three
+    checks = ((air, fs.airborne_fraction, 1), (rate, fs.liftoff_rate, 3), (dur, fs.mean_flight, 3))
+    for vals, pred, k in checks:
         m, s = np.mean(vals), np.std(vals, ddof=1) / np.sqrt(len(vals))
         assert s < 0.03 * m  # the comparison has teeth
-        assert abs(m - float(pred)) < 3 * s, (m, float(pred), s)
+        assert abs(m - float(pred)) < k * s, (m, float(pred), s)
     assert np.mean(rate) < float(fs.upcrossing_rate)
 
 
