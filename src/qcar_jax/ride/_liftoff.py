@@ -173,26 +173,27 @@ def wheel_impulse_response(car: QuarterCar, tau):
         h_w = tau / M + (m2 / (M m1)) exp(-c2 tau / (2 mu)) sin(wd tau) / wd,
 
     wd = sqrt(k2/mu - (c2/(2 mu))^2) (imaginary when overdamped: sinh, same formula)."""
-    m1, m2, k2, c2 = car.m1, car.m2, car.k2, car.c2
-    M = m1 + m2
-    mu = m1 * m2 / M
-    zw = c2 / (2 * mu)
-    wd = jnp.sqrt((k2 / mu - zw**2).astype(complex))
-    wd = jnp.where(jnp.abs(wd) > 1e-9 * jnp.sqrt(k2 / mu), wd, 1e-9 * jnp.sqrt(k2 / mu))
-    ring = (jnp.sin(wd * tau) / wd).real
-    return tau / M + m2 / (M * m1) * jnp.exp(-zw * tau) * ring
+    M, amp, zw, wd = _flight_oscillator(car)
+    return tau / M + amp * jnp.exp(-zw * tau) * (jnp.sin(wd * tau) / wd).real
 
 
 def wheel_impulse_velocity(car: QuarterCar, tau):
     """d/dtau of `wheel_impulse_response` [m/(N s^2)] (1/m1 at tau = 0), exactly."""
+    M, amp, zw, wd = _flight_oscillator(car)
+    ring = (jnp.cos(wd * tau) - zw * jnp.sin(wd * tau) / wd).real
+    return 1.0 / M + amp * jnp.exp(-zw * tau) * ring
+
+
+def _flight_oscillator(car: QuarterCar):
+    """(M, m2 / (M m1), c2 / (2 mu), wd) of `wheel_impulse_response` (wd complex, kept off
+    0 at critical damping)."""
     m1, m2, k2, c2 = car.m1, car.m2, car.k2, car.c2
     M = m1 + m2
     mu = m1 * m2 / M
     zw = c2 / (2 * mu)
     wd = jnp.sqrt((k2 / mu - zw**2).astype(complex))
     wd = jnp.where(jnp.abs(wd) > 1e-9 * jnp.sqrt(k2 / mu), wd, 1e-9 * jnp.sqrt(k2 / mu))
-    ring = (jnp.cos(wd * tau) - zw * jnp.sin(wd * tau) / wd).real
-    return 1.0 / M + m2 / (M * m1) * jnp.exp(-zw * tau) * ring
+    return M, m2 / (M * m1), zw, wd
 
 
 def _convolution_matrix(car: QuarterCar, dt, n: int, kernel=wheel_impulse_response):
