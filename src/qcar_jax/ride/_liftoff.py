@@ -85,8 +85,8 @@ itself is 36 % high.
 Grids: R, R' by Gauss-Legendre in ln f on the band (``nodes``); tau on ``tau_nodes``
 uniform steps up to 4 ballistic flight times 2 E[eta] m1/W; h_w in closed form
 (`wheel_impulse_response`, `wheel_impulse_velocity`); the convolutions, the crossing
-intensity's integral and E[T] by the trapezoidal rule (200 -> 400 steps: the airborne
-fraction +0.35 %, 400 -> 800: +0.05 %); eta on `ETA_NODES` Gauss-Legendre nodes up to
+intensity's integral and E[T] by the trapezoidal rule (tuned design: 400 steps move the
+airborne fraction by +0.06 %, 800 by -0.2 %); eta on `ETA_NODES` Gauss-Legendre nodes up to
 7 sqrt(lambda2), in the flight and in Delta; the lag t of Delta by the
 trapezoidal rule on two uniform segments, `AFTER_NODES[0]` up to 4 / (the wheel-hop
 pair's decay rate) (at least two tau spans) and `AFTER_NODES[1]` on from there to 2 / (that
