@@ -35,12 +35,15 @@ LONG_FUNCTIONS_ALLOWED: dict[str, str] = {}
 # Imports allowed inside functions: heavy optional dependencies, loaded only when used.
 # Diffrax, and the transient layer that imports it with Optimistix, are imported where an
 # integration runs: together 0.75 s of every `qcar` command that integrates nothing (a
-# harmonic-balance sweep: 4.0 -> 3.3 s warm, docs/sweeps.md).
+# harmonic-balance sweep: 4.0 -> 3.3 s warm, docs/sweeps.md). Optimistix alone where its
+# least-squares solvers run (the fit's `optimizer=` of that kind, `qcar fit --optimizer
+# gn`): 0.2 s of every other fit (docs/fitting.md).
 LAZY_IMPORTS_ANYWHERE = (
     "matplotlib",
     "scipy",
     "importlib.metadata",
     "diffrax",
+    "optimistix",
     "qcar_jax.transient._simulate",
 )
 # In the CLI also JAX itself, in `setup_jax`, with the on-disk executable cache it switches
