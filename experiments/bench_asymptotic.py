@@ -69,6 +69,20 @@ def timed(fn, *args, repeat):
     return first, best, best_cpu
 
 
+def paired_ratios(fa, fb, x, pairs: int) -> np.ndarray:
+    """Wall-time ratios fa(x) / fb(x), call by call in turn (a b a b ...): on a machine
+    whose speed drifts, each ratio compares two neighbouring calls."""
+    out = []
+    for _ in range(pairs):
+        ts = []
+        for fn in (fa, fb):
+            t = time.perf_counter()
+            jax.block_until_ready(fn(x))
+            ts.append(time.perf_counter() - t)
+        out.append(ts[0] / ts[1])
+    return np.array(out)
+
+
 def numpy_loop_linear(car: QuarterCar, omegas: np.ndarray, z0: float) -> np.ndarray:
     """Per-point NumPy reference: the 2x2 complex linear solve, one frequency at a time."""
     p = car.to_dict()
@@ -202,6 +216,21 @@ def main() -> None:
         f"{ratio:.2f} vs {ratio_before:.2f}; max difference {diff:.1e} of each field's size; "
         f"HLO fusions / while loops {loops[0]} / {loops[1]} (before {loops_s[0]} / {loops_s[1]})"
     )
+    # the target's figure: the ratio call by call in turn, median of 15 pairs, at each size
+    paired = {}
+    for n in sizes:
+        om_n = jnp.linspace(1.0, 150.0, n - n % nd)
+        r = paired_ratios(single3h, linear, om_n, 15)
+        paired[n] = (float(np.median(r)), float(np.min(r)), float(np.max(r)))
+        print(
+            f"o3 harmonics (1 dev) / linear_response, {n} points, 15 calls each in turn: "
+            f"median {paired[n][0]:.2f} (range {paired[n][1]:.2f}-{paired[n][2]:.2f})"
+        )
+    ratio_paired = paired[sizes[-1]][0]
+    print(
+        f"order 3, harmonics only, {big} points: paired median time / linear_response "
+        f"{ratio_paired:.2f} (target <= 2.5)"
+    )
     print(
         f"order 3, harmonics only, {big} points: {h1[1]:.3g} freq/s on 1 device, "
         f"{hn[1]:.3g} on {nd}; time / linear_response time = {ratio:.2f} (target <= 2.5); "
@@ -222,6 +251,10 @@ def main() -> None:
         "order3_harmonics_freq_per_s": max(h1[1], hn[1]),
         "order3_harmonics_freq_per_s_1device": h1[1],
         "order3_harmonics_time_over_linear_response": ratio,
+        "order3_harmonics_time_over_linear_response_paired_median": ratio_paired,
+        "order3_harmonics_time_over_linear_response_paired_by_size": {
+            str(n): v[0] for n, v in paired.items()
+        },
         "order3_harmonics_staged_before_time_over_linear_response": ratio_before,
         "order3_harmonics_fused_vs_staged_max_rel_diff": diff,
         "order3_harmonics_hlo_fusions": loops[0],
