@@ -218,26 +218,31 @@ def _first_crossing(lags, lam0, lam2, ue, eta, A, B1, dt):
     the tau grid (sd 0 where the conditioning still pins it), from Rice's downcrossing
     intensity of the Gaussian Y conditioned on the lift-off (xi1 = ue, xi1' = eta) at 0:
     S = max(0, 1 - its integral) (the first-crossing approximation). ``lags`` = (R, R',
-    R'') at k dt; ``A``, ``B1``: Y = A g_b, Y' = g_b' + B1 g_b (A = I, B1 = 0: the
-    bilateral gap itself)."""
+    R'') at k dt; ``A``, ``B1``: Y = A g_b, Y' = g_b' + B1 g_b (both None: the
+    bilateral gap itself, A = I, B1 = 0, without the matrix products)."""
     R, R1, R2 = lags
     C = _toeplitz(R, False) - jnp.outer(R, R) / lam0 - jnp.outer(R1, R1) / lam2
     Cd = _toeplitz(R1, True) - jnp.outer(R1, R) / lam0 - jnp.outer(R2, R1) / lam2
     Cdd = -_toeplitz(R2, False) - jnp.outer(R1, R1) / lam0 - jnp.outer(R2, R2) / lam2
-    AC, BC = A @ C, B1 @ C
-    vY = jnp.sum(AC * A, axis=1)
-    cYd = jnp.sum(A * Cd, axis=1) + jnp.sum(AC * B1, axis=1)
-    vd = jnp.diag(Cdd) + 2.0 * jnp.sum(B1 * Cd, axis=1) + jnp.sum(BC * B1, axis=1)
+    a, b = -R1 / lam2, ue * (R / lam0 - 1.0)
+    ad, bd = -R2 / lam2, ue * R1 / lam0
+    if A is None:
+        vY, cYd, vd = jnp.diag(C), jnp.diag(Cd), jnp.diag(Cdd)
+        mean, dmean = (a, b), (ad, bd)
+    else:
+        AC, BC = A @ C, B1 @ C
+        vY = jnp.sum(AC * A, axis=1)
+        cYd = jnp.sum(A * Cd, axis=1) + jnp.sum(AC * B1, axis=1)
+        vd = jnp.diag(Cdd) + 2.0 * jnp.sum(B1 * Cd, axis=1) + jnp.sum(BC * B1, axis=1)
+        mean, dmean = (A @ a, A @ b), (ad + B1 @ a, bd + B1 @ b)
     # where the gap is still pinned by the conditioning (tau -> 0, and rounding), no
     # crossing; the safe values keep the gradients finite there
     ok = vY > 1e-20 * lam0
     vY = jnp.where(ok, vY, lam0)
     vc = vd - cYd**2 / vY
     ok_c = ok & (vc > 1e-20 * lam2)
-    a, b = -R1 / lam2, ue * (R / lam0 - 1.0)
-    ad, bd = -R2 / lam2, ue * R1 / lam0
-    m = eta[:, None] * (A @ a) + A @ b
-    md = eta[:, None] * (ad + B1 @ a) + (bd + B1 @ b)
+    m = eta[:, None] * mean[0] + mean[1]
+    md = eta[:, None] * dmean[0] + dmean[1]
     sY = jnp.sqrt(vY)
     sc = jnp.sqrt(jnp.where(ok_c, vc, lam2))
     mu = md - cYd / vY * m
@@ -388,7 +393,7 @@ def flight_statistics(
     eye = jnp.eye(tau_nodes + 1)
     surv, m, sY = _first_crossing(lags, lam0, lam2, ue, eta, eye + K, K1, dt)
     flight = _duration(surv, w_eta, dt)
-    surv_b, _, _ = _first_crossing(lags, lam0, lam2, ue, eta, eye, 0.0 * eye, dt)
+    surv_b, _, _ = _first_crossing(lags, lam0, lam2, ue, eta, None, None, dt)
     excursion = _duration(surv_b, w_eta, dt)
     tension = jax.scipy.special.ndtr(-w)
     change = jnp.zeros_like(rate)
