@@ -249,11 +249,13 @@ def _first_crossing(lags, lam0, lam2, ue, eta, A, B1, dt):
     down = sc * jax.scipy.stats.norm.pdf(mu / sc) - mu * jax.scipy.special.ndtr(-mu / sc)
     nu = jax.scipy.stats.norm.pdf(m / sY) / sY * down
     nu = jnp.where(ok_c, nu, 0.0).at[:, 0].set(0.0)  # none at the lift-off itself
-    cum = jnp.concatenate(
-        [jnp.zeros_like(nu[:, :1]), jnp.cumsum(0.5 * (nu[:, 1:] + nu[:, :-1]) * dt, axis=1)],
-        axis=1,
-    )
-    return jnp.maximum(0.0, 1.0 - cum), m, jnp.where(ok, sY, 0.0)
+    return jnp.maximum(0.0, 1.0 - _cumulative_trapezoid(nu, dt)), m, jnp.where(ok, sY, 0.0)
+
+
+def _cumulative_trapezoid(y, dt):
+    """int_0^tau_k y along axis 1 (step ``dt``) by the trapezoidal rule, 0 at k = 0."""
+    steps = jnp.cumsum(0.5 * (y[:, 1:] + y[:, :-1]) * dt, axis=1)
+    return jnp.concatenate([jnp.zeros_like(y[:, :1]), steps], axis=1)
 
 
 def _duration(surv, w_eta, dt):
@@ -309,9 +311,8 @@ def _touchdown_change(car, kappa, S, om, lam0, lam2, ue, force, surv, eta, w_eta
     p, _, r = compliance_residues(car, kappa)
     # delta(t) = Re sum_j r_j e^{p_j t} F_j(t), F_j(t) = int_0^t e^{-p_j s} force(s) ds:
     # the causal response of the car in contact (G's residues r_j at its poles p_j)
-    f = force[:, :, None] * jnp.exp(-p[None, None, :] * tau[None, :, None])
-    cum = jnp.concatenate(
-        [jnp.zeros_like(f[:, :1]), jnp.cumsum(0.5 * (f[:, 1:] + f[:, :-1]) * dt, axis=1)], axis=1
+    cum = _cumulative_trapezoid(
+        force[:, :, None] * jnp.exp(-p[None, None, :] * tau[None, :, None]), dt
     )
     # lags: the wheel-hop ring-down (the decay of the pole of largest modulus)
     hop = -p.real[jnp.argmax(jnp.abs(p))]
@@ -338,7 +339,7 @@ def _touchdown_change(car, kappa, S, om, lam0, lam2, ue, force, surv, eta, w_eta
         return jnp.exp(-((ue - m) ** 2) / (2.0 * c11)) / jnp.sqrt(2.0 * jnp.pi * c11) * ey
 
     # later lift-offs only once the wheel is down: weight 1 - S(t | eta)
-    landed = 1.0 - jax.vmap(lambda sv: jnp.interp(t, tau, sv, right=sv[-1]))(surv)
+    landed = 1.0 - jax.vmap(lambda sv: jnp.interp(t, tau, sv))(surv)  # held after tau_n
     return w_eta @ ((landed * intensity(m + delta, md + ddelta) - intensity(m, md)) @ wt)
 
 
