@@ -26,7 +26,11 @@ def as_float_array(x) -> jax.Array:
 
 
 def _is_host(x) -> bool:
-    return isinstance(x, (int, float, bool, np.ndarray, np.generic, list, tuple))
+    """Host data only: numbers, NumPy arrays, and lists or tuples of them (a list holding
+    a JAX array or a tracer goes through ``jnp.asarray``)."""
+    if isinstance(x, (list, tuple)):
+        return all(_is_host(v) for v in x)
+    return isinstance(x, (int, float, bool, np.ndarray, np.generic))
 
 
 def to_device(x, dtype=None) -> jax.Array:

@@ -236,10 +236,15 @@ def _mu1_limit(p):
     return p.k1**2 / (4.0 * _weight(p))
 
 
+def _host_values(car: QuarterCar) -> SimpleNamespace:
+    """The parameters of a concrete car as NumPy float arrays, for the formulas above."""
+    return SimpleNamespace(**{k: np.asarray(getattr(car, k), dtype=float) for k in PARAM_NAMES})
+
+
 def host_mu1_limit(car: QuarterCar) -> float:
     """`QuarterCar.mu1_limit` of a concrete, unbatched car as a Python float, computed on
     the host (no JAX dispatch)."""
-    return float(_mu1_limit(SimpleNamespace(**{k: float(getattr(car, k)) for k in PARAM_NAMES})))
+    return float(_mu1_limit(_host_values(car)))
 
 
 def validate(car: QuarterCar) -> QuarterCar:
@@ -248,18 +253,16 @@ def validate(car: QuarterCar) -> QuarterCar:
     Masses, stiffnesses and g must be positive, c2 non-negative, all finite,
     and a static equilibrium must exist (k1^2 >= 4 mu1 (m1+m2) g).
     """
-    d = {}
+    host = _host_values(car)
+    d = vars(host)
     for k in PARAM_NAMES:
-        a = np.asarray(getattr(car, k), dtype=float)
-        if not np.all(np.isfinite(a)):
-            raise QcarInputError(f"parameter {k} = {a.tolist()} is not finite")
-        d[k] = a
+        if not np.all(np.isfinite(d[k])):
+            raise QcarInputError(f"parameter {k} = {d[k].tolist()} is not finite")
     for k in ("m1", "m2", "k1", "k2", "g"):
         if np.any(d[k] <= 0):
             raise QcarInputError(f"parameter {k} = {_fmt(d[k])} must be positive")
     if np.any(d["c2"] < 0):
         raise QcarInputError(f"parameter c2 = {_fmt(d['c2'])} must be non-negative")
-    host = SimpleNamespace(**d)
     if not np.all(_discriminant(host) >= 0):
         lim = _mu1_limit(host)
         raise QcarInputError(
