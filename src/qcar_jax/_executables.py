@@ -12,7 +12,8 @@ The program's outputs travel as a flat list; their PyTree structure is rebuilt f
 pickled skeleton of the output (the PyTree with placeholder leaves), because pickled
 treedefs of Equinox modules do not unflatten. Files are written atomically
 (`atomic_write_bytes`); a file that does not load is ignored and rebuilt. Off by default:
-the library, the tests and multi-process runs (``jax.distributed``) use plain ``jax.jit``.
+the library, the tests and multi-process runs (``jax.distributed``) compile in process
+(``jax.jit`` with `options`).
 `filter_jit` does the same for functions of PyTrees (the fit's programs).
 Trust: a cache file is unpickled, so the directory must be the user's own (as for JAX's
 cache).
@@ -44,6 +45,7 @@ except ImportError:  # pragma: no cover (a JAX without it: the fallback)
     _initialize_lapack = None
 
 __all__ = [
+    "CPU_OPTIONS",
     "QUICK_OPTIONS",
     "call",
     "enable",
@@ -51,6 +53,7 @@ __all__ = [
     "filter_jit",
     "jit",
     "name_static",
+    "options",
     "quick_compile",
     "set_quick_compile",
 ]
@@ -59,7 +62,25 @@ _STATE: dict = {"dir": None, "quick_rows": 0}
 #: XLA options of a program compiled for a short run (`quick_compile`): LLVM at
 #: optimisation level 0 (the same arithmetic; rounding may differ in the last bits)
 QUICK_OPTIONS = {"xla_backend_optimization_level": 0}
+#: XLA options of every top-level program compiled here on a CPU: XLA:CPU's classic fusion
+#: emitters instead of its MLIR ones. On 2 cores they compiled the tension-limited tuning
+#: solve in 6.2 s against 9.6 s and the exact sweep's program in 3.3 s against 5.1 s, and
+#: ran them as fast; results agree to rounding (1e-16 relative; docs/architecture.md).
+CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _LOADED: dict = {}
+
+
+@functools.cache
+def _on_cpu() -> bool:
+    return jax.default_backend() == "cpu"
+
+
+def options(extra=None) -> dict | None:
+    """The XLA compiler options of a top-level program of this package: `CPU_OPTIONS` on a
+    CPU backend (none elsewhere), updated with ``extra``; None when there are none."""
+    out = dict(CPU_OPTIONS) if _on_cpu() else {}
+    out.update(extra or {})
+    return out or None
 
 
 def enable(directory) -> None:
@@ -202,26 +223,32 @@ def _stable_text(x) -> str:
 
 
 def filter_jit(fn: Callable) -> Callable:
-    """``eqx.filter_jit(fn)``, through the on-disk cache when `enabled` (the CLI).
+    """``eqx.filter_jit(fn)`` compiled with `options`, through the on-disk cache when
+    `enabled` (the CLI).
 
     The arguments' arrays are the program's inputs; everything else (Python numbers,
     strings, static fields, module-level functions by name) keys it, as in
-    ``eqx.filter_jit``. An argument whose static part has no stable text (an object
-    printed with its address: a lambda, a local function) runs through
-    ``eqx.filter_jit`` alone, as does a call inside a trace. Outputs must be arrays (a
-    PyTree of them)."""
-    jitted = eqx.filter_jit(fn)
+    ``eqx.filter_jit``. Inside a trace it is plain ``eqx.filter_jit`` (JAX takes compiler
+    options only at the top level). An argument whose static part has no stable text (an
+    object printed with its address: a lambda, a local function) skips the disk cache.
+    Outputs must be arrays (a PyTree of them)."""
+    nested = eqx.filter_jit(fn)
+    top: list = []
     name = f"{fn.__module__}.{fn.__qualname__}"
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        if not enabled():
-            return jitted(*args, **kwargs)
         dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
         leaves, treedef = jax.tree.flatten(dynamic)
+        if not is_concrete(leaves):
+            return nested(*args, **kwargs)
+        if not top:
+            top.append(eqx.filter_jit(fn, compiler_options=options()))
+        if not enabled():
+            return top[0](*args, **kwargs)
         text = repr((treedef, [_stable_text(x) for x in jax.tree.leaves(static)]))
-        if " at 0x" in text or not is_concrete(leaves):  # unstable key, or inside a trace
-            return jitted(*args, **kwargs)
+        if " at 0x" in text:  # no key that is the same in every process
+            return top[0](*args, **kwargs)
         leaves = [to_device(x) for x in leaves]
 
         def flat(*xs):
@@ -234,31 +261,37 @@ def filter_jit(fn: Callable) -> Callable:
 
 
 def jit(fn: Callable) -> Callable:
-    """``jax.jit(fn)`` (every leaf of the arguments an input, Python numbers too), through
-    the on-disk cache when `enabled` (as `filter_jit`)."""
-    jitted, cached = jax.jit(fn), filter_jit(fn)
+    """``jax.jit(fn)`` (every leaf of the arguments an input, Python numbers too) compiled
+    with `options`, through the on-disk cache when `enabled` (as `filter_jit`)."""
+    nested, cached = jax.jit(fn), filter_jit(fn)
+    top: list = []
 
     @functools.wraps(fn)
     def wrapper(*args):
-        if not enabled():
-            return jitted(*args)
-        return cached(*jax.tree.map(to_device, args))
+        if not is_concrete(args):
+            return nested(*args)
+        if enabled():
+            return cached(*jax.tree.map(to_device, args))
+        if not top:
+            top.append(jax.jit(fn, compiler_options=options()))
+        return top[0](*args)
 
     return wrapper
 
 
 def call(key: Hashable, fn: Callable, args: Sequence, compiler_options=None):
     """``fn(*args)`` (``fn`` a pure function of JAX arrays, not jitted), compiled once per
-    key, argument signature and XLA ``compiler_options``: loaded from the cache directory
-    when it holds the program, else traced, compiled and stored there (see the module)."""
-    options = dict(compiler_options or {})
-    digest = _digest((key, sorted(options.items())), args)
+    key, argument signature and XLA ``compiler_options`` (with `options`): loaded from the
+    cache directory when it holds the program, else traced, compiled and stored there (see
+    the module)."""
+    opts = options(compiler_options) or {}
+    digest = _digest((key, sorted(opts.items())), args)
     hit = _LOADED.get(digest)
     if hit is None:
         path = _STATE["dir"] / f"{digest}.exe"
         hit = _load(path) if path.exists() else None
         if hit is None:
-            hit = _build(fn, args, path, options or None)
+            hit = _build(fn, args, path, opts or None)
         _LOADED[digest] = hit
     compiled, tree = hit
     return jax.tree.unflatten(tree, compiled(*args))

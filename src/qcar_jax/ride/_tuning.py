@@ -878,7 +878,7 @@ def sensitivities(
     return _sens(res, problem, tuple(wrt))
 
 
-@eqx.filter_jit
+@filter_jit
 def _sens_jit(problem, u, lam, w, active, wrt):
     n = len(problem.names)
     z = jnp.concatenate([u, lam])

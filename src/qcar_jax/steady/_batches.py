@@ -49,11 +49,12 @@ class BatchedProgram:
 
     def __call__(self, *args, rows: int | None = None):
         quick = executables.quick_compile(args[0].shape[0] if rows is None else rows)
-        options = executables.QUICK_OPTIONS if quick else None
+        extra = executables.QUICK_OPTIONS if quick else None
         if executables.enabled():
-            return executables.call(("batched", self.key), self.fn, args, options)
+            return executables.call(("batched", self.key), self.fn, args, extra)
         jitted = self._jitted.get(quick)
         if jitted is None:
+            options = executables.options(extra)
             jitted = self._jitted[quick] = jax.jit(self.fn, compiler_options=options)
         return jitted(*args)
 
