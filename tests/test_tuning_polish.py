@@ -1,6 +1,7 @@
 """The KKT polish of the tuning solve (docs/tuning.md, "Tuning"): its residual F and
 Jacobian (Hessian of the Lagrangian by central differences of the exact gradient)
-against forward-over-reverse automatic differentiation of the KKT system."""
+against forward-over-reverse automatic differentiation of the KKT system, from the
+evaluations that one Newton iteration of the solve's loop takes (`_tuning_solve`)."""
 
 import equinox as eqx
 import jax
@@ -9,13 +10,14 @@ import numpy as np
 
 from qcar_jax import QuarterCar
 from qcar_jax.ride._spectral import RoadSpectrum
-from qcar_jax.ride._tuning import _kkt, evaluator, kkt_system, make_problem
+from qcar_jax.ride._tuning import _kkt, make_problem
+from qcar_jax.ride._tuning_solve import kkt_system
 
 
 @eqx.filter_jit
 def _both(problem, z, w, act):
     exact = jax.jacfwd(lambda z: _kkt(problem, z, w, act))(z)
-    F, Jz, _ = kkt_system(evaluator(problem, w), z, act)
+    F, Jz = kkt_system(problem, w, z, act)
     return _kkt(problem, z, w, act), exact, F, Jz
 
 

@@ -31,9 +31,8 @@ for the metrics and the static sag, (u - u_hi)/span and (u_lo - u)/span for the 
    constraints: ``outer`` multiplier updates lambda <- max(0, lambda + rho g),
    each after ``inner`` steps of any `optax.GradientTransformation` (default
    Adam, lr 0.05) on L = J + sum(max(0, lambda + rho g)^2 - lambda^2) / (2 rho),
-   each step projected onto the bounds (a box in u). One `lax.scan` of
-   outer * inner + 1 steps, each one evaluation of (J, g) with its pullback (the
-   gradient of L is one reverse pass).
+   each step projected onto the bounds (a box in u): outer * inner + 1 steps, each
+   one evaluation of (J, g) with its pullback (the gradient of L is one reverse pass).
 2. Newton polish of the KKT system on the active set the AL found (lambda_i +
    rho g_i > 0 for metric constraints; a bound is active where the iterate sits on
    it and the projected gradient points outward), updated over a few primal-dual
@@ -42,13 +41,12 @@ for the metrics and the static sag, (u - u_hi)/span and (u_lo - u)/span for the 
    sum_a lambda_a grad g_a; g_a (active); lambda_i (inactive)] = 0, to rounding,
    so active constraints hold exactly. F is exact (first derivatives); its Jacobian
    takes the Hessian of the Lagrangian by central differences of that exact gradient
-   (one vmapped evaluation at u and u +- h_j e_j per Newton iteration, `kkt_system`),
-   the other blocks exactly: XLA compiles each call site of the metrics separately, and
-   forward-over-reverse second derivatives of the skewness and lift-off integrals were
-   the largest site. The whole solve has three evaluation sites (AL, Newton, final
-   metrics). The polished point is kept only if it is feasible, has lambda >= 0, a small
-   residual and an objective no worse than the AL point's (or its Lagrangian's, where
-   that point is infeasible); otherwise the AL point is returned (``converged`` False).
+   (at u +- h_j e_j), the other blocks exactly. Both phases run in one loop with one
+   evaluation site of the metrics (`_tuning_solve`: XLA compiles each call site
+   separately, and the metrics are most of the program). The polished point is kept
+   only if it is feasible, has lambda >= 0, a small residual and an objective no worse
+   than the AL point's (or its Lagrangian's, where that point is infeasible); otherwise
+   the AL point is returned (``converged`` False).
 3. Sensitivities of the optimum to the vehicle parameters theta (the ones not
    tuned) by the implicit function theorem on F(u*, lambda*; theta) = 0:
    d(u*, lambda*)/d theta = -(dF/d(u, lambda))^-1 dF/d theta (`sensitivities`).
@@ -85,6 +83,7 @@ from ._metrics import (
     static_sag,
 )
 from ._spectral import METHODS, response_statistics
+from ._tuning_solve import box_tolerance, initial_active_set, polish_accepted, solve
 
 TUNABLE = TRANSFORMABLE  # k1, k2, c2 on log scale, mu1 shifted (model/_unknowns)
 CONSTRAINT_NAMES = ("rms_travel", "tension_fraction", "liftoff_probability", "static_sag")
@@ -217,6 +216,11 @@ class _Problem(eqx.Module):
         lift-off probability None unless constrained), or (``full``) all of them with the
         nonlinear corrections. The lift-off probability is the predicted airborne fraction
         of a unilateral tire (`_liftoff.airborne_fraction`)."""
+        st, lift = self.statistics_and_liftoff(car, full=full)
+        return metrics_from_statistics(st), lift
+
+    def statistics_and_liftoff(self, car, *, full=False):
+        """(`ResponseStatistics`, lift-off probability) behind `metrics_and_liftoff`."""
         nonlinear = self.nonlinear if full else self.need_skew
         st = response_statistics(
             car,
@@ -228,17 +232,28 @@ class _Problem(eqx.Module):
             skew_nodes=self.skew_nodes,
         )
         want = full or "liftoff_probability" in self.constraint_names
-        lift = (
-            airborne_fraction(car, self.spectrum, st, nonlinear=nonlinear, nodes=self.nodes)
-            if want
-            else None
-        )
-        return metrics_from_statistics(st), lift
+        return st, self.liftoff(car, st, nonlinear) if want else None
+
+    def liftoff(self, car, st, nonlinear: bool):
+        """The predicted airborne fraction of ``car`` with its statistics ``st``."""
+        return airborne_fraction(car, self.spectrum, st, nonlinear=nonlinear, nodes=self.nodes)
+
+    @property
+    def full_statistics(self) -> bool:
+        """Whether the statistics the problem evaluates are the full ones of the result
+        (the nonlinear corrections as asked, Wk weighting): then the result reuses them."""
+        return self.need_skew == self.nonlinear and self.comfort == "rms_a2_wk"
 
     def parts(self, u, w, theta=None):
         """(J, g) at u: objective and scaled constraints (metric, upper, lower)."""
+        return self.parts_and_statistics(u, w, theta)[0]
+
+    def parts_and_statistics(self, u, w, theta=None):
+        """((J, g), (statistics, lift-off probability or None)) at u (`parts`, with what
+        `statistics_and_liftoff` gave on the way)."""
         car = self.car_of(u, theta)
-        m, lift = self.metrics_and_liftoff(car)
+        st, lift = self.statistics_and_liftoff(car)
+        m = metrics_from_statistics(st)
         J = w * m[self.comfort] / self.scales[0] + (1 - w) * m.rms_tire_load / self.scales[1]
         gm = [
             jnp.log(jnp.maximum(constraint_value(c, m, car, lift), 1e-300) / self.limits[i])
@@ -248,7 +263,7 @@ class _Problem(eqx.Module):
         g = jnp.concatenate(
             [jnp.stack(gm) if gm else jnp.zeros(0), (u - self.u_hi) / span, (self.u_lo - u) / span]
         )
-        return J, g
+        return (J, g), (st, lift)
 
 
 def constraint_value(name: str, metrics: Metrics, car: QuarterCar, liftoff=None):
@@ -273,219 +288,20 @@ def _kkt(problem, z, w, active, theta=None):
     return jnp.concatenate([gl, jnp.where(active, g, lam)])
 
 
-FD_STEP = 1e-5
-"""Relative step h_j = FD_STEP max(1, |u_j|) of the central differences of the exact
-gradient that give the Newton polish its Hessian (docs/tuning.md, "Tuning")."""
-
-
-def evaluator(problem: _Problem, w):
-    """ev(u) -> (J, g, dJ/du, dg/du) at comfort weight ``w``: objective, scaled
-    constraints (metric, upper, lower; `_Problem.parts`) and their first derivatives
-    (shape (n,), (m, n)), by forward mode over the n <= 4 unknowns (`jax.jacfwd`: on
-    the tension-limited case its vmap over 5 points compiled in 3.9 s against 8.6 s
-    for `jax.jacrev` and ran 1.7x faster; 2-core x86_64, loaded)."""
-
-    def f(u):
-        J, g = problem.parts(u, w)
-        out = jnp.concatenate([J[None], g])
-        return out, out
-
-    def ev(u):
-        d, out = jax.jacfwd(f, has_aux=True)(u)
-        return out[0], out[1:], d[0], d[1:]
-
-    return ev
-
-
-def kkt_residual(ev_u, z, active):
-    """F(u, lambda) = [dJ + sum_a lambda_a dg_a; g_a (active); lambda_i (inactive)] from
-    an evaluation ``ev_u`` = (J, g, dJ, dg) at u = z[:n] (what `_kkt` gives)."""
-    _, g, dJ, dg = ev_u
-    lam = z[dJ.shape[0] :]
-    return jnp.concatenate([dJ + jnp.where(active, lam, 0.0) @ dg, jnp.where(active, g, lam)])
-
-
-def _run_augmented_lagrangian(problem: _Problem, w, optimizer, inner, outer, rho):
-    """(u, lambda, (J, g, grad)) after ``outer`` multiplier updates lambda <- max(0,
-    lambda + rho g), each after ``inner`` projected ``optimizer`` steps on the PHR
-    augmented Lagrangian L = J + sum(max(0, lambda + rho g)^2 - lambda^2) / (2 rho),
-    from u = 0 (the start) and lambda = 0. One `lax.scan` of outer * inner + 1 steps,
-    each one evaluation of (J, g) with its reverse-mode pullback (`jax.vjp`); the
-    multiplier update uses the g of its step's own evaluation, then grad L = dJ +
-    sum(max(0, lambda + rho g) dg) is one pullback of (1, max(0, lambda + rho g)). The
-    last step only updates lambda and gives (J, g) at the AL point and grad L there with
-    the updated lambda (for `_initial_active_set`). Reverse mode here, not `evaluator`:
-    forward mode compiled 1.4 s faster but made the warm tension-limited tune 2.3x slower."""
-    n = len(problem.names)
-    m = len(problem.constraint_names) + 2 * n
-    u0 = jnp.zeros(n)
-
-    def step(carry, k):
-        u, state, lam, _ = carry
-        (J, g), back = jax.vjp(lambda u: problem.parts(u, w), u)
-        lam = jnp.where((k > 0) & (k % inner == 0), jnp.maximum(0.0, lam + rho * g), lam)
-        (gr,) = back((jnp.ones_like(J), jnp.maximum(0.0, lam + rho * g)))  # grad L in u
-        upd, state = optimizer.update(gr, state, u)
-        # bounds: exact projection onto the box (their AL multipliers stay 0)
-        u_next = jnp.clip(optax.apply_updates(u, upd), problem.u_lo, problem.u_hi)
-        return (u_next, state, lam, (u, J, g, gr)), None
-
-    init_out = (u0, jnp.zeros(()), jnp.zeros(m), jnp.zeros(n))
-    carry = (u0, optimizer.init(u0), jnp.zeros(m), init_out)
-    (_, _, lam_al, (u_al, J_al, g_al, ga)), _ = jax.lax.scan(
-        step, carry, jnp.arange(inner * outer + 1)
-    )
-    return u_al, lam_al, (J_al, g_al, ga)
-
-
-def _initial_active_set(problem: _Problem, u_al, lam_al, g_al, ga, rho, tol):
-    """(active, lambda0) at the AL point (constraints ``g_al`` and AL gradient ``ga``
-    there): metric constraints the AL's own active set; bounds where u sits on them
-    (within ``tol``) with the projected gradient pushing outward, their multiplier
-    estimate from that gradient."""
-    nc = len(problem.constraint_names)
-    span = problem.u_hi - problem.u_lo
-    at_hi = (u_al >= problem.u_hi - tol) & (ga < 0)
-    at_lo = (u_al <= problem.u_lo + tol) & (ga > 0)
-    active = jnp.concatenate([lam_al[:nc] + rho * g_al[:nc] > 0, at_hi, at_lo])
-    lam0 = jnp.concatenate([lam_al[:nc], jnp.abs(ga) * span, jnp.abs(ga) * span])
-    return active, lam0
-
-
-def kkt_system(ev, z, act, step=FD_STEP):
-    """(F, dF/dz, ev at u) for the KKT system on active set ``act`` at z = (u, lambda),
-    from one batched evaluation ``jax.vmap(ev)`` at u and u +- h_j e_j (h_j = ``step``
-    max(1, |u_j|), default `FD_STEP`). The u-columns of the Lagrangian-gradient rows
-    (the Hessian of the Lagrangian) by central differences of its exact gradient,
-    symmetrised; every other block exactly from dg (F is linear in lambda, and its
-    constraint rows are g_a)."""
-    n = z.shape[0] - act.shape[0]
-    u, lam = z[:n], z[n:]
-    lam_a = jnp.where(act, lam, 0.0)
-    h = step * jnp.maximum(1.0, jnp.abs(u))
-    pts = jnp.concatenate([u[None], u + jnp.diag(h), u - jnp.diag(h)])
-    evs = jax.vmap(ev)(pts)
-    grad = evs[2] + jnp.einsum("i,pij->pj", lam_a, evs[3])  # grad_u Lagrangian, per point
-    hess = (grad[1 : n + 1] - grad[n + 1 :]) / (2 * h[:, None])
-    hess = 0.5 * (hess + hess.T)
-    ev_u = jax.tree_util.tree_map(lambda a: a[0], evs)
-    dg = ev_u[3]
-    top = jnp.concatenate([hess, jnp.where(act[None, :], dg.T, 0.0)], axis=1)
-    bottom = jnp.concatenate([jnp.where(act[:, None], dg, 0.0), jnp.diag(~act * 1.0)], axis=1)
-    return kkt_residual(ev_u, z, act), jnp.concatenate([top, bottom]), ev_u
-
-
-NEWTON_TOL = 1e-13
-"""The Newton polish stops once max |F| <= this (the residual's rounding floor is
-~1e-16 on the cases of docs/tuning.md; the acceptance test asks for 1e-7)."""
-
-
-def _newton_polish(problem: _Problem, ev, z, act, newton: int):
-    """Up to ``newton`` damped, box-projected Newton steps on the KKT system F(u, lambda)
-    = 0 with active set ``act``, from z = (u, lambda) (`kkt_system`), stopping once max
-    |F| <= `NEWTON_TOL`; the iteration that stops only evaluates. Returns (z, ev at the
-    start, ev at z)."""
-    n, m = len(problem.names), act.shape[0]
-
-    def body(carry):
-        k, z, first, _, _ = carry
-        Fz, Jz, ev_u = kkt_system(ev, z, act)
-        first = jax.tree_util.tree_map(lambda a, b: jnp.where(k == 0, a, b), ev_u, first)
-        stop = (k >= newton) | (jnp.max(jnp.abs(Fz)) <= NEWTON_TOL)
-        dz = jnp.linalg.solve(Jz, -Fz)
-        dz = jnp.where(jnp.all(jnp.isfinite(dz)), dz, 0.0)
-        # damp wild steps (the AL point is close to the KKT point)
-        scale = jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.max(jnp.abs(dz[:n])), 1e-300))
-        zs = z + scale * dz
-        # projected Newton: the bounds are a box in u
-        zs = jnp.concatenate([jnp.clip(zs[:n], problem.u_lo, problem.u_hi), zs[n:]])
-        return k + 1, jnp.where(stop, z, zs), first, ev_u, stop
-
-    blank = (jnp.zeros((), z.dtype), jnp.zeros(m, z.dtype), jnp.zeros(n, z.dtype))
-    blank = (*blank, jnp.zeros((m, n), z.dtype))
-    init = (jnp.asarray(0), z, blank, blank, jnp.asarray(False))
-    _, z, first, last, _ = jax.lax.while_loop(lambda c: ~c[4], body, init)
-    return z, first, last
-
-
-ACTIVE_SET_ROUNDS = 4
-
-
-def _blocking_step(g0, g1, act):
-    """(t, block): where the Newton path u_prev -> u_new (scaled constraints ``g0``,
-    ``g1`` there) first crosses an inactive constraint that held at u_prev (linear
-    interpolation of g), t in [0, 1] (1 if none does), and the mask of the
-    constraints crossed there."""
-    cross = ~act & (g0 <= 1e-10) & (g1 > 1e-10)
-    t = jnp.where(cross, jnp.clip(g0 / jnp.minimum(g0 - g1, -1e-300), 0.0, 1.0), 1.0)
-    t_min = jnp.min(t)
-    return t_min, cross & (t <= t_min + 1e-12)
-
-
-def _active_set_newton(problem: _Problem, ev, z0, active, newton: int, tol):
-    """`ACTIVE_SET_ROUNDS` primal-dual active-set rounds: Newton on the current set;
-    if that crosses a constraint that held, step back to the first one crossed and
-    activate it (so that a Newton step past several constraints, or into the box,
-    does not activate conflicting ones); else activate violated constraints and bounds
-    reached, and release those with negative multipliers. Returns the last polished
-    z = (u, lambda), the active set it was polished on and the evaluation there; the
-    rounds evaluate only inside the Newton iterations (`_newton_polish`)."""
-    n = len(problem.names)
-    nc = len(problem.constraint_names)
-
-    def active_set_round(carry, _):
-        z, act = carry
-        zn, ev_start, ev_end = _newton_polish(problem, ev, z, act, newton)
-        # zn is finite unless z0 was (non-finite steps are zeroed), and then zn = z0
-        zn = jnp.where(jnp.all(jnp.isfinite(zn)), zn, z0)
-        g = ev_end[1]
-        lam = zn[n:]
-        on_box = jnp.concatenate(
-            [jnp.zeros(nc, bool), zn[:n] >= problem.u_hi - tol, zn[:n] <= problem.u_lo + tol]
-        )
-        t, block = _blocking_step(ev_start[1], g, act)
-        blocked = jnp.any(block)
-        new = jnp.where(
-            blocked,
-            (act & (lam > 0)) | block,
-            (act & (lam > 0)) | (~act & ((g > 1e-10) | on_box)),
-        )
-        u = jnp.where(blocked, z[:n] + t * (zn[:n] - z[:n]), zn[:n])
-        nxt = jnp.concatenate([u, jnp.where(new & ~block, lam, 0.0)])
-        return (nxt, new), (zn, act, ev_end)
-
-    _, out = jax.lax.scan(active_set_round, (z0, active), None, length=ACTIVE_SET_ROUNDS)
-    return jax.tree_util.tree_map(lambda a: a[-1], out)
-
-
-def _polish_accepted(ev_n, z, active, J_al, g_al):
-    """(ok, residual): the polished z (evaluation ``ev_n`` there) is finite, feasible,
-    has a KKT residual max |F| below 1e-7, nonnegative active multipliers and an
-    objective no worse than the AL point's ``J_al`` (constraints ``g_al`` there), up to
-    1e-3 relative, or, where the AL point is infeasible, no worse than its Lagrangian
-    J_al + sum_a lambda_a g_al,a with the polished multipliers (a minimum of the
-    Lagrangian is below it to second order; the AL's Adam iterate can end ~1 % outside
-    a constraint, and making it feasible costs about that much objective)."""
-    res = jnp.max(jnp.abs(kkt_residual(ev_n, z, active)))
-    J_n, g_n = ev_n[0], ev_n[1]
-    lam_a = jnp.where(active, z[ev_n[2].shape[0] :], 0.0)
-    slack = jnp.maximum(0.0, lam_a @ g_al) + 1e-3 * jnp.abs(J_al) + 1e-12
-    ok = (
-        jnp.all(jnp.isfinite(z))
-        & (res < 1e-7)
-        & jnp.all(g_n <= 1e-9)
-        & jnp.all(lam_a >= -1e-12)
-        & (J_n <= J_al + slack)
-    )
-    return ok, res
-
-
-def _tuning_result(problem: _Problem, w, u, J, lam, active, res, ok) -> TuningResult:
+def _tuning_result(problem: _Problem, w, u, J, lam, active, res, ok, aux) -> TuningResult:
     """The `TuningResult` at unknowns ``u`` with objective ``J`` there (full nonlinear,
-    Wk metrics of the car there)."""
+    Wk metrics of the car there): from ``aux``, the (statistics, lift-off probability)
+    that the solve's evaluation at u gave, where they are the full ones
+    (`_Problem.full_statistics`; the lift-off probability computed here unless
+    constrained), else computed again."""
     nc = len(problem.constraint_names)
     car = problem.car_of(u)
-    met, lift = problem.metrics_and_liftoff(car, full=True)
+    if problem.full_statistics:
+        st, lift = aux
+        met = metrics_from_statistics(st)
+        lift = problem.liftoff(car, st, problem.nonlinear) if lift is None else lift
+    else:
+        met, lift = problem.metrics_and_liftoff(car, full=True)
     cv = (
         jnp.stack([constraint_value(c, met, car, lift) for c in problem.constraint_names])
         if nc
@@ -514,24 +330,23 @@ def _tuning_result(problem: _Problem, w, u, J, lam, active, res, ok) -> TuningRe
 @filter_jit
 def _solve(problem: _Problem, w, optimizer, inner: int, outer: int, rho, newton: int):
     """The whole solve at comfort weight ``w``: augmented Lagrangian, then the KKT
-    polish on the active set it found, kept only if accepted (`_polish_accepted`).
-    Three evaluation sites (XLA compiles each separately): (J, g) and its pullback in
-    the AL scan, `evaluator` vmapped in the Newton polish, the full metrics in
-    `_tuning_result`."""
+    polish on the active set it found, in one loop with one evaluation site of the
+    metrics (`_tuning_solve.solve`); the polished point is kept only if accepted
+    (`polish_accepted`), else the AL point. The result's full metrics reuse the
+    statistics of the solve's evaluation there where they are the full ones; else they
+    are the program's second site (`_tuning_result`)."""
     n = len(problem.names)
-    ev = evaluator(problem, w)
-    u_al, lam_al, (J_al, g_al, ga) = _run_augmented_lagrangian(
-        problem, w, optimizer, inner, outer, rho
+    (u_al, J_al, g_al, ga, aux_al), lam_al, (z, active, ev_n, aux_n) = solve(
+        problem, w, optimizer, inner, outer, rho, newton
     )
-    tol = 1e-9 * (problem.u_hi - problem.u_lo)
-    active, lam0 = _initial_active_set(problem, u_al, lam_al, g_al, ga, rho, tol)
-    z0 = jnp.concatenate([u_al, jnp.where(active, lam0, 0.0)])
-    z, active, ev_n = _active_set_newton(problem, ev, z0, active, newton, tol)
-    ok, res = _polish_accepted(ev_n, z, active, J_al, g_al)
+    ok, res = polish_accepted(ev_n, z, active, J_al, g_al)
     u = jnp.where(ok, z[:n], u_al)
     J = jnp.where(ok, ev_n[0], J_al)
+    # rejected: the AL point with the multiplier estimate of its own active set
+    _, lam0 = initial_active_set(problem, u_al, lam_al, g_al, ga, rho, box_tolerance(problem))
     lam = jnp.where(ok, jnp.where(active, z[n:], 0.0), jnp.where(active, lam0, 0.0))
-    return _tuning_result(problem, w, u, J, lam, active, res, ok)
+    aux = jax.tree.map(lambda a, b: jnp.where(ok, a, b), aux_n, aux_al)
+    return _tuning_result(problem, w, u, J, lam, active, res, ok, aux)
 
 
 _DEFAULT_OPTIMIZER = None
