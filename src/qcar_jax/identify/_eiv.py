@@ -18,8 +18,14 @@ is eliminated (Schur complement), S = A - B D^-1 B^T (P x P), and D^-1 is applie
 P + 1 right-hand sides [B^T, g_s] by preconditioned conjugate gradients. Products with J_s
 and J_s^T use the tangent linear model of the fit's RK4 grid model (`tangent`): per sample
 interval the 4 x 4 state transition and the 4 x (2 substeps + 1) input matrix of the RK4
-step map (one vmapped ``jacfwd``), so a product is one linear scan (and its transpose by
-``jax.linear_transpose``), ~10x cheaper than a VJP through the nonlinear scan. The
+step map (one vmapped ``jacfwd``), so a product is one linear recurrence (its transpose
+the reverse recurrence with the transposed transitions), ~10x cheaper than a VJP through
+the nonlinear scan. The recurrences run in blocks of ~sqrt(N) samples (`_recurrence`):
+every block from a zero start at once (a scan of ~sqrt(N) steps over all blocks), the
+block boundaries by a scan of ~sqrt(N) steps, then each block's start carried in by the
+cumulative transition products that `tangent` forms once: a product with J_s took 2.5 ms
+against 13.6 ms as one scan of N steps (J_s^T: 3 ms against 18.9 ms; N = 20000, 5
+vectors, 2-core x86_64), the same values to rounding. The
 preconditioner is the circulant (FFT) approximation of D built from one column of J_s:
 exact for a linear time-invariant model far from the log's ends, so CG converges in a few
 iterations (the tire's nonlinearity and the log's ends are what remains).
@@ -36,6 +42,7 @@ why it reaches the bound that the plain estimator's sandwich exceeds.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import equinox as eqx
 import jax
@@ -72,7 +79,9 @@ class Tangent(eqx.Module):
     y_next / d (z at the K + 1 = 2 substeps + 1 stage times); per sample the output
     sensitivities ``Cy`` (N, C, 4), ``Cz`` (N, C) (the z in x1 = xb1 - z) and ``Cd`` (N, C)
     (the ground velocity in v1), already multiplied by ``scale`` = weight / sigma (N, C);
-    ``t``, ``n_valid``: the grid; ``substeps``, ``has_v1`` static.
+    ``t``, ``n_valid``: the grid; ``substeps``, ``has_v1`` static. ``fwd``, ``rev``: the
+    within-block cumulative products of the transitions of the recurrence of J_z and of
+    its transpose (`_block_products`).
     """
 
     Phi: jnp.ndarray
@@ -84,6 +93,69 @@ class Tangent(eqx.Module):
     n_valid: jnp.ndarray
     substeps: int = eqx.field(static=True)
     has_v1: bool = eqx.field(static=True)
+    fwd: jnp.ndarray | None = None
+    rev: jnp.ndarray | None = None
+
+
+def _block_length(steps: int) -> int:
+    return max(1, math.ceil(math.sqrt(steps)))
+
+
+def _block_products(M):
+    """C (nb, L, 4, 4), C[j, i] = M[jL + i] ... M[jL] (the within-block cumulative
+    products of the steps' transitions ``M`` (S, 4, 4); L = `_block_length`, the last block
+    padded with identities)."""
+    S = M.shape[0]
+    L = _block_length(S)
+    nb = -(-S // L)
+    eye = jnp.broadcast_to(jnp.eye(4, dtype=M.dtype), (nb * L - S, 4, 4))
+    Mb = jnp.concatenate([M, eye]).reshape(nb, L, 4, 4)
+
+    def step(C, m):
+        C = _mv(m, C)
+        return C, C
+
+    _, Cs = jax.lax.scan(
+        step, jnp.broadcast_to(jnp.eye(4, dtype=M.dtype), (nb, 4, 4)), jnp.swapaxes(Mb, 0, 1)
+    )
+    return jnp.swapaxes(Cs, 0, 1)
+
+
+def _recurrence(M, C, b, x0):
+    """x_1 .. x_S (S, 4, B) of x_{k+1} = M_k x_k + b_k from ``x0`` (4, B), ``M`` (S, 4, 4)
+    with its block products ``C`` (`_block_products`), ``b`` (S, 4, B): each block from
+    a zero start, all blocks at once; the blocks' starts s_j by the boundary recurrence
+    s_{j+1} = C[j, -1] s_j + (block j's end from zero); then x = C s_j + the zero-start
+    part."""
+    S, B = M.shape[0], b.shape[-1]
+    nb, L = C.shape[:2]
+    pad = nb * L - S
+    Mb = jnp.concatenate([M, jnp.broadcast_to(jnp.eye(4, dtype=M.dtype), (pad, 4, 4))])
+    bb = jnp.concatenate([b, jnp.zeros((pad, 4, B), b.dtype)])
+    Mb, bb = Mb.reshape(nb, L, 4, 4), bb.reshape(nb, L, 4, B)
+
+    def local(e, xs):
+        m, bi = xs
+        e = _mv(m, e) + bi
+        return e, e
+
+    zero = jnp.zeros((nb, 4, B), b.dtype)
+    _, E = jax.lax.scan(local, zero, (jnp.swapaxes(Mb, 0, 1), jnp.swapaxes(bb, 0, 1)))
+    E = jnp.swapaxes(E, 0, 1)  # (nb, L, 4, B)
+
+    def boundary(s, xs):
+        T, e = xs
+        return _mv(T, s) + e, s
+
+    _, starts = jax.lax.scan(boundary, x0, (C[:, -1], E[:, -1]))
+    X = _mv(C, starts[:, None]) + E
+    # materialised once: fused into its consumers, each of them would recompute it
+    return jax.lax.optimization_barrier(X.reshape(nb * L, 4, B)[:S])
+
+
+def _reverse_transitions(Phi):
+    """The transitions of J_z^T's recurrence in its own order: Phi_{N-2}^T .. Phi_0^T."""
+    return jnp.swapaxes(Phi[::-1], -1, -2)
 
 
 def _weight(prob: Problem, k: int):
@@ -111,6 +183,8 @@ def tangent(prob: Problem, u, k: int) -> Tangent:
     Cy, Cz, Cd = jax.vmap(jax.jacfwd(out, argnums=(0, 1, 2)))(ys, zs, zd)
     scale = _weight(prob, k)[:, None] / lg.sigma[None, :]
     return Tangent(
+        fwd=_block_products(Phi),
+        rev=_block_products(_reverse_transitions(Phi)),
         Phi=Phi,
         Gam=Gam,
         Cy=Cy * scale[..., None],
@@ -123,14 +197,22 @@ def tangent(prob: Problem, u, k: int) -> Tangent:
     )
 
 
-UNROLL = 8
-"""Samples per iteration of the tangent model's scans (loop overhead dominates them)."""
+def _fwd(tan: Tangent):
+    return _block_products(tan.Phi) if tan.fwd is None else tan.fwd
+
+
+def _rev(tan: Tangent):
+    return _block_products(_reverse_transitions(tan.Phi)) if tan.rev is None else tan.rev
 
 
 def _mv(M, X):
-    """M @ X for stacks of tiny matrices M (..., I, K) and X (..., K, B), as a broadcast
-    product and sum (XLA's CPU dot is slow for 4 x 4 blocks)."""
-    return jnp.sum(M[..., :, :, None] * X[..., None, :, :], axis=-2)
+    """M @ X for stacks of tiny matrices M (..., I, K) and X (..., K, B), as K broadcast
+    products added in turn: elementwise work that XLA fuses (its CPU dot is slow for
+    4 x 4 blocks, and a product-and-reduce over K ran 3x slower inside the scans)."""
+    out = M[..., :, 0, None] * X[..., None, 0, :]
+    for k in range(1, M.shape[-1]):
+        out = out + M[..., :, k, None] * X[..., None, k, :]
+    return out
 
 
 def _ground_maps(tan: Tangent, V):
@@ -150,13 +232,7 @@ def jz_batch(tan: Tangent, V):
     z0 = jnp.zeros_like(V[:, 0])
     dy0 = jnp.stack([V[:, 0], V[:, 0], z0, z0])  # (4, B)
 
-    def body(dy, xs):
-        P, b = xs
-        dy = _mv(P, dy) + b
-        return dy, dy
-
-    _, dys = jax.lax.scan(body, dy0, (tan.Phi, inp), unroll=UNROLL)
-    dys = jnp.concatenate([dy0[None], dys])  # (N, 4, B)
+    dys = jnp.concatenate([dy0[None], _recurrence(tan.Phi, _fwd(tan), inp, dy0)])  # (N, 4, B)
     out = jnp.moveaxis(_mv(tan.Cy, dys), -1, 0)
     return out + tan.Cz[None] * V[:, :, None] + tan.Cd[None] * vd[:, :, None]
 
@@ -166,15 +242,10 @@ def jzt_batch(tan: Tangent, W):
     `jz_batch` (a reverse scan with the transposed transitions)."""
     lam = _mv(jnp.swapaxes(tan.Cy, -1, -2), jnp.moveaxis(W, 0, -1))  # states' cotangents (N,4,B)
 
-    def body(a, xs):
-        P, lk = xs
-        a = lk + _mv(P.T, a)
-        return a, a
-
-    # a_n = lam_n + Phi_n^T a_{n+1}, a_{N-1} = lam_{N-1}; inputs' cotangents a_1 .. a_{N-1}
-    a0, As = jax.lax.scan(body, lam[-1], (tan.Phi[1:], lam[1:-1]), reverse=True, unroll=UNROLL)
-    inp_bar = jnp.concatenate([As, lam[-1:]])  # a_1 .. a_{N-1}: (N-1, 4, B)
-    a0 = lam[0] + _mv(tan.Phi[0].T, a0)
+    # a_n = lam_n + Phi_n^T a_{n+1}, a_{N-1} = lam_{N-1}: a recurrence from n = N-1 down
+    A = _recurrence(_reverse_transitions(tan.Phi), _rev(tan), lam[-2::-1], lam[-1])[::-1]
+    inp_bar = jnp.concatenate([A[1:], lam[-1:]])  # a_1 .. a_{N-1}: (N-1, 4, B)
+    a0 = A[0]
     vst_bar = jnp.moveaxis(_mv(jnp.swapaxes(tan.Gam, -1, -2), inp_bar), -1, 0)
     n = tan.t.shape[0]
     zero = jnp.zeros((W.shape[0], n), W.dtype)

@@ -194,12 +194,29 @@ residuals_jit = filter_jit(residuals)
 log_model_jit = filter_jit(log_model)
 
 
+_EVALUATED: list = []
+"""The last few (problem, u, (r, J)) that `evaluate` computed, newest last."""
+_EVALUATED_KEPT = 3
+
+
 def evaluate(u, prob: Problem):
     """Weighted residuals and their Jacobian at ``u`` as host arrays (one
     compiled function per problem structure, shared by every stage of a fit:
-    new values, cutoffs and start points never recompile)."""
+    new values, cutoffs and start points never recompile). The last few results are
+    kept: a fit asks again for the points it has just evaluated (its start's escape
+    check and the first step; the optimum after the last accepted step), 70 ms each on
+    a 20 s log at 1 kHz. The arrays are read-only (they are shared)."""
+    key = np.asarray(u, dtype=float).tobytes()
+    for p, k, out in _EVALUATED:
+        if p is prob and k == key:
+            return out
     r, J = residuals_and_jacobian_jit(to_device(u, float), prob)
-    return np.asarray(r), np.asarray(J)
+    out = (np.asarray(r), np.asarray(J))
+    for a in out:
+        a.setflags(write=False)
+    _EVALUATED.append((prob, key, out))
+    del _EVALUATED[:-_EVALUATED_KEPT]
+    return out
 
 
 def n_used(prob: Problem) -> int:
