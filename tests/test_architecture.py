@@ -44,6 +44,9 @@ LAZY_IMPORTS_ANYWHERE = (
     "importlib.metadata",
     "diffrax",
     "optimistix",
+    # optax in the fit's optimizer runners only: the default Levenberg-Marquardt fit runs
+    # without it (77 ms of every `qcar fit`); tuning imports it at module level
+    "optax",
     "qcar_jax.transient._simulate",
 )
 # In the CLI also JAX itself, in `setup_jax`, with the on-disk executable cache it switches

@@ -17,15 +17,25 @@ the library, the tests and multi-process runs (``jax.distributed``) compile in p
 `filter_jit` does the same for functions of PyTrees (the fit's programs).
 Trust: a cache file is unpickled, so the directory must be the user's own (as for JAX's
 cache).
+
+Prefetch: `enable` with a ``session`` name (the CLI's subcommand) reads the list of the
+programs that the last process of that session ran (``session-<name>.txt``, written at
+exit) and loads them in a background thread while the process imports its modules and
+reads its inputs: XLA releases the GIL while it deserializes, so the 0.3 s of loading a
+fit's nine programs (and 0.1 s of binding the LAPACK kernels) overlap the main thread's
+work. `call` takes a prefetched program where there is one.
 """
 
 from __future__ import annotations
 
+import atexit
 import functools
 import hashlib
 import os
 import pickle
 import platform
+import re
+import threading
 import types
 from collections.abc import Callable, Hashable, Sequence
 from pathlib import Path
@@ -68,6 +78,8 @@ QUICK_OPTIONS = {"xla_backend_optimization_level": 0}
 #: ran them as fast; results agree to rounding (1e-16 relative; docs/architecture.md).
 CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _LOADED: dict = {}
+_PREFETCH: dict = {}  # digest -> [event, result of `_load`] filled by the prefetch thread
+_USED: list = []  # digests that `call` ran in this process, in order
 
 
 @functools.cache
@@ -83,11 +95,70 @@ def options(extra=None) -> dict | None:
     return out or None
 
 
-def enable(directory) -> None:
-    """Keep compiled programs in ``directory`` (created if missing)."""
+def enable(directory, session: str | None = None) -> None:
+    """Keep compiled programs in ``directory`` (created if missing). ``session``: a name
+    for the kind of process (the CLI's subcommand): the programs that its last process ran
+    are loaded in the background from now on, and this process's are listed at exit (see
+    the module)."""
     path = Path(directory)
     path.mkdir(parents=True, exist_ok=True)
     _STATE["dir"] = path
+    if session and re.fullmatch(r"[A-Za-z0-9_-]+", session):
+        _STATE["session"] = _manifest(path, session)
+        _start_prefetch(path, _STATE["session"])
+        atexit.register(_at_exit)
+
+
+def _manifest(path: Path, session: str) -> Path:
+    return path / f"session-{session}.txt"
+
+
+def _start_prefetch(path: Path, manifest: Path) -> None:
+    try:
+        names = manifest.read_text().split()
+    except (OSError, UnicodeDecodeError):
+        return
+    names = [n for n in names if re.fullmatch(r"[0-9a-f]{40}", n)]
+    slots = {n: [threading.Event(), None] for n in names}
+    _PREFETCH.update(slots)
+
+    def work():
+        for n, slot in slots.items():
+            try:
+                f = path / f"{n}.exe"
+                slot[1] = _load(f) if f.exists() else None
+            except BaseException:  # noqa: BLE001 (anything: `call` builds it then)
+                slot[1] = None
+            slot[0].set()
+
+    thread = threading.Thread(target=work, name="qcar-prefetch", daemon=True)
+    _STATE["prefetch"] = thread
+    thread.start()
+
+
+def _at_exit() -> None:
+    """Wait for the prefetch thread (no XLA work at interpreter exit) and list the
+    programs this process ran for the next process of its session."""
+    thread = _STATE.get("prefetch")
+    if thread is not None:
+        thread.join(timeout=30)
+    manifest = _STATE.get("session")
+    if manifest is None or not _USED:
+        return
+    text = "\n".join(_USED) + "\n"
+    try:
+        if not manifest.exists() or manifest.read_text() != text:
+            atomic_write_bytes(manifest, text.encode())
+    except OSError:
+        pass
+
+
+def _prefetched(digest: str):
+    slot = _PREFETCH.pop(digest, None)
+    if slot is None:
+        return None
+    slot[0].wait()
+    return slot[1]
 
 
 def set_quick_compile(max_rows: int) -> None:
@@ -287,9 +358,13 @@ def call(key: Hashable, fn: Callable, args: Sequence, compiler_options=None):
     opts = options(compiler_options) or {}
     digest = _digest((key, sorted(opts.items())), args)
     hit = _LOADED.get(digest)
+    if digest not in _USED:
+        _USED.append(digest)
     if hit is None:
         path = _STATE["dir"] / f"{digest}.exe"
-        hit = _load(path) if path.exists() else None
+        hit = _prefetched(digest)
+        if hit is None and path.exists():
+            hit = _load(path)
         if hit is None:
             hit = _build(fn, args, path, opts or None)
         _LOADED[digest] = hit

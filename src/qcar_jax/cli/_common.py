@@ -70,13 +70,14 @@ def _switched_off(value: str) -> bool:
 QUICK_COMPILE_ROWS = 4096
 
 
-def setup_jax() -> None:
+def setup_jax(command: str | None = None) -> None:
     """Enable float64 and JAX's persistent compilation cache for the CLI.
 
     The cache lives in ``$QCAR_CACHE_DIR`` (default ``~/.cache/qcar_jax/jax``);
     set ``QCAR_CACHE_DIR=off`` to disable it. Its ``executables`` folder keeps the
     compiled programs of the sweeps and the fit whole (`qcar_jax._executables`: no
-    tracing when warm).
+    tracing when warm), and ``command``'s programs of the last run are loaded in the
+    background from the start (`qcar_jax._executables.enable`).
     """
     import jax
 
@@ -93,7 +94,7 @@ def setup_jax() -> None:
             jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
             jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
             if not _switched_off(os.environ.get("QCAR_EXECUTABLE_CACHE", "on")):
-                enable(Path(cache) / "executables")
+                enable(Path(cache) / "executables", session=command)
         except OSError:
             pass
 
@@ -109,7 +110,7 @@ def run_command(build_parser, argv) -> int:
         parser = build_parser()
         args = parser.parse_args(argv)
         if getattr(args, "uses_jax", True):  # `qcar presets` answers without JAX
-            setup_jax()
+            setup_jax(getattr(args, "command", None))
         rc = args.func(args)
         return 0 if rc is None else int(rc)
     except SystemExit as e:

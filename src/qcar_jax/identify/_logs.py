@@ -36,6 +36,7 @@ the white measurement noise), and so is that of ``z``.
 
 from __future__ import annotations
 
+import hashlib
 import io
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -104,18 +105,34 @@ def _normalised_differences(t: np.ndarray, y: np.ndarray, k: int) -> np.ndarray:
     its standard deviation under unit white noise, so pure noise of standard
     deviation s gives values of standard deviation s, while a polynomial of
     degree < k gives zero (non-uniform sampling allowed)."""
-    n = len(t)
-    if n <= k:
+    if len(t) <= k:
         return np.zeros(0)
-    tw = np.lib.stride_tricks.sliding_window_view(t, k + 1)
+    w, norm = _difference_weights(t, k)
     yw = np.lib.stride_tricks.sliding_window_view(y, k + 1)
-    # centre and scale each window's times for conditioning
-    tc = (tw - tw.mean(axis=1, keepdims=True)) / (tw[:, -1:] - tw[:, :1])
-    d = tc[:, :, None] - tc[:, None, :]
-    idx = np.arange(k + 1)
-    d[:, idx, idx] = 1.0
-    w = 1.0 / np.prod(d, axis=2)
-    return np.sum(w * yw, axis=1) / np.sqrt(np.sum(w * w, axis=1))
+    return np.sum(w * yw, axis=1) / norm
+
+
+_WEIGHTS: dict = {}
+
+
+def _difference_weights(t: np.ndarray, k: int):
+    """(w, sqrt(sum w^2)) of the k-th divided differences over the windows of ``t``: the
+    same for every channel of a log, so kept for the last few grids (the log's channels
+    share one)."""
+    key = (hashlib.sha1(t.tobytes()).hexdigest(), t.shape, k)
+    hit = _WEIGHTS.get(key)
+    if hit is None:
+        tw = np.lib.stride_tricks.sliding_window_view(t, k + 1)
+        # centre and scale each window's times for conditioning
+        tc = (tw - tw.mean(axis=1, keepdims=True)) / (tw[:, -1:] - tw[:, :1])
+        d = tc[:, :, None] - tc[:, None, :]
+        idx = np.arange(k + 1)
+        d[:, idx, idx] = 1.0
+        w = 1.0 / np.prod(d, axis=2)
+        hit = _WEIGHTS[key] = (w, np.sqrt(np.sum(w * w, axis=1)))
+        while len(_WEIGHTS) > 6:
+            del _WEIGHTS[next(iter(_WEIGHTS))]
+    return hit
 
 
 def estimate_noise(t, y, *, orders: Iterable[int] = (4, 6, 8)) -> float:

@@ -15,7 +15,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from .._errors import QcarInputError
 from ._lm import lm_host
@@ -29,6 +28,8 @@ def default_adam(steps: int):
     """The default optax transformation: Adam on the unconstrained parameters
     (log k1, k2, c2; scaled mu1) with a 5 % linear warm-up to 0.05 and a cosine
     decay to 1e-6 over ``steps``, gradient clipped to norm 1e3."""
+    import optax  # here, not at import (77 ms): the default LM fit runs without it
+
     sched = optax.warmup_cosine_decay_schedule(
         init_value=1e-3,
         peak_value=0.05,
@@ -43,6 +44,8 @@ def is_optax(opt) -> bool:
     """True for ``"adam"`` and any ``optax.GradientTransformation``."""
     if isinstance(opt, str):
         return opt == "adam"
+    import optax  # a caller's transformation: optax is imported already
+
     return isinstance(opt, optax.GradientTransformation)
 
 
@@ -191,6 +194,8 @@ def _lbfgs_inner(u0, T, prob: Problem, max_steps, gtol, ftol):
     """L-BFGS in v (u = u0 + T v) from v = 0 for at most ``max_steps`` iterations,
     or until an iteration lowers the loss by more than `LBFGS_STALE` of itself:
     (u, iterations, converged, not finite)."""
+    import optax  # here, not at import (see `default_adam`)
+
     loss_v = lambda v: gn_loss(u0 + T @ v, prob)
     opt = optax.lbfgs(
         memory_size=LBFGS_MEMORY,
