@@ -171,7 +171,11 @@ def test_staged_newton_equals_one_uninterrupted_run(passenger):
     rest in sub-batches): on the lightly damped car (c2 = 50) through the body-mode folds,
     where points need 2 to 40 iterations, every point's coefficients, flags and iteration
     count equal those of one uninterrupted Newton run per point (a plain vmap of
-    `solve_level` from the same linear start) to rounding."""
+    `solve_level` from the same linear start) to rounding: 1e-14 of the largest
+    coefficient (the two are different programs that XLA fuses differently, and next to
+    the folds Newton's Jacobian, of condition ~1e2, carries their last-bit differences
+    into the solution: below 1e-16 when both took XLA's default options, up to 1.5e-15
+    on coefficients of 0.14 with the sweep compiled at the package's options)."""
     from qcar_jax.steady._sweep import NEWTON_PASSES, exact_sweep
 
     car = passenger.replace(c2=50.0)
@@ -194,8 +198,12 @@ def test_staged_newton_equals_one_uninterrupted_run(passenger):
     np.testing.assert_array_equal(np.asarray(r.escaped), np.asarray(ref.escaped))
     conv = np.asarray(ref.converged)
     assert conv.sum() > 32
-    for a, b in [(r.harmonics.cos, ref.harmonics.cos), (r.harmonics.sin, ref.harmonics.sin)]:
-        np.testing.assert_allclose(np.asarray(a)[conv], np.asarray(b)[conv], rtol=0, atol=1e-16)
+    pairs = [(r.harmonics.cos, ref.harmonics.cos), (r.harmonics.sin, ref.harmonics.sin)]
+    scale = max(float(np.abs(np.asarray(b)[conv]).max()) for _, b in pairs)
+    for a, b in pairs:
+        np.testing.assert_allclose(
+            np.asarray(a)[conv], np.asarray(b)[conv], rtol=0, atol=1e-14 * scale
+        )
     np.testing.assert_allclose(
         np.asarray(r.max_floquet)[conv], np.asarray(ref.max_floquet)[conv], rtol=1e-13
     )

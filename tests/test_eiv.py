@@ -219,3 +219,37 @@ def test_unilateral_log_fitted_and_bilateral_warns(passenger):
     assert not any(LIFT_OFF_HINT in w for w in res.warnings)
     bil = fit(passenger, log, init=_start(passenger), **opts)
     assert any("contact loss" in w and LIFT_OFF_HINT in w for w in bil.warnings), bil.warnings
+
+
+@pytest.mark.parametrize("has_v1", [False, True])
+@pytest.mark.parametrize("padded", [False, True])
+def test_blocked_products_against_jax_transpose(has_v1, padded):
+    """J_z by blocked recurrences (`_eiv._recurrence`) and its hand-made transpose
+    (`jzt_batch`: the reversed recurrence, the stage values' transpose by hand) against
+    JAX's own linear transpose of `jz_batch` and the adjoint identity, on a synthetic
+    tangent model: non-uniform grid, N not a multiple of the block length, with and
+    without a v1 channel, and a padded log (n_valid < N). Rounding only (1e-13)."""
+    N, C, B = 1001, 3, 2
+    rng = np.random.default_rng(3)
+    t = jnp.asarray(np.cumsum(rng.uniform(0.5e-3, 1.5e-3, N)))
+    tan = E.Tangent(
+        Phi=jnp.asarray(np.eye(4) + 1e-2 * rng.standard_normal((N - 1, 4, 4))),
+        Gam=jnp.asarray(1e-2 * rng.standard_normal((N - 1, 4, 5))),
+        Cy=jnp.asarray(rng.standard_normal((N, C, 4))),
+        Cz=jnp.asarray(rng.standard_normal((N, C))),
+        Cd=jnp.asarray(rng.standard_normal((N, C))),
+        t=t,
+        n_valid=jnp.asarray(N - 37 if padded else N),
+        substeps=2,
+        has_v1=has_v1,
+    )
+    V = jnp.asarray(rng.standard_normal((B, N)))
+    W = jnp.asarray(rng.standard_normal((B, N, C)))
+    jz = jax.jit(E.jz_batch)(tan, V)
+    (ref,) = jax.linear_transpose(lambda v: E.jz_batch(tan, v), V)(W)
+    got = jax.jit(E.jzt_batch)(tan, W)
+    np.testing.assert_allclose(
+        np.asarray(got), np.asarray(ref), rtol=0, atol=1e-13 * float(jnp.max(jnp.abs(ref)))
+    )
+    lhs, rhs = float(jnp.sum(W * jz)), float(jnp.sum(got * V))
+    assert abs(lhs - rhs) <= 1e-12 * float(jnp.sqrt(jnp.sum(W**2) * jnp.sum(jz**2)))

@@ -51,7 +51,14 @@ import numpy as np
 
 from .._arrays import to_device
 from .._executables import filter_jit
-from ._grid_model import ground_velocity, rk4_interval, simulate_on_grid, stage_inputs
+from ..model._spline import natural_spline_second_derivatives, values_at_fractions_transpose
+from ._grid_model import (
+    ground_velocity,
+    rk4_interval,
+    simulate_on_grid,
+    stage_fractions,
+    stage_inputs,
+)
 from ._logs import model_channels
 from ._problem import Problem, evaluate, n_used, residuals_jit
 
@@ -224,6 +231,25 @@ def _ground_maps(tan: Tangent, V):
     return st, jax.vmap(lambda v: ground_velocity(tan.t, v, tan.n_valid, None))(V)
 
 
+def _ground_maps_transpose(tan: Tangent, vst_bar, vd_bar):
+    """The transpose of `_ground_maps`: V_bar (B, N) for cotangents ``vst_bar`` (B, N-1,
+    K+1) of the stage values and ``vd_bar`` (B, N) of the ground velocity. The stage
+    values' part by hand (`values_at_fractions_transpose`), the spline's solve and the
+    ground velocity by JAX's transposes."""
+    zero = jnp.zeros(vd_bar.shape, vd_bar.dtype)
+    z_bar, m_bar = values_at_fractions_transpose(tan.t, stage_fractions(tan.substeps), vst_bar)
+
+    def second_derivatives(V):
+        return jax.vmap(lambda v: natural_spline_second_derivatives(tan.t, v, tan.n_valid))(V)
+
+    (Vb,) = jax.linear_transpose(second_derivatives, zero)(m_bar)
+    Vb = Vb + z_bar
+    if tan.has_v1:
+        (vb,) = jax.linear_transpose(lambda V: _ground_maps(tan, V)[1], zero)(vd_bar)
+        Vb = Vb + vb
+    return Vb
+
+
 def jz_batch(tan: Tangent, V):
     """J_z V (B, N, C) for changes ``V`` (B, N) [m] of the ground height at the samples:
     the change of the weighted residuals (the start at rest on z(t0) moves with V[:, 0])."""
@@ -247,11 +273,7 @@ def jzt_batch(tan: Tangent, W):
     inp_bar = jnp.concatenate([A[1:], lam[-1:]])  # a_1 .. a_{N-1}: (N-1, 4, B)
     a0 = A[0]
     vst_bar = jnp.moveaxis(_mv(jnp.swapaxes(tan.Gam, -1, -2), inp_bar), -1, 0)
-    n = tan.t.shape[0]
-    zero = jnp.zeros((W.shape[0], n), W.dtype)
-    (Vb,) = jax.linear_transpose(lambda V: _ground_maps(tan, V), zero)(
-        (vst_bar, jnp.sum(tan.Cd[None] * W, axis=2))
-    )
+    Vb = _ground_maps_transpose(tan, vst_bar, jnp.sum(tan.Cd[None] * W, axis=2))
     Vb = Vb + jnp.sum(tan.Cz[None] * W, axis=2)
     return Vb.at[:, 0].add(a0[0] + a0[1])
 

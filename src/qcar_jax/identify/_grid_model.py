@@ -59,13 +59,19 @@ def local_poly_weights(t, n_valid, i0, targets, derivative: bool = False):
     return num / denom, idx
 
 
+def stage_fractions(substeps: int):
+    """The RK4 stage times' fractions k / (2 substeps), k = 0..2 substeps, of a sample
+    interval."""
+    K = 2 * substeps
+    return jnp.arange(K + 1) / K
+
+
 def stage_inputs(t, z, n_valid, road: Road | None, substeps: int, ground: str = "spline"):
     """Ground height at every RK4 stage time: (N-1, 2 substeps + 1) array, row i
     at t_i + h_i k / (2 substeps), k = 0..2 substeps; and z at the samples (N,).
     From the spline through the measured z (``road=None``; or the ``ground`` of
     `GROUNDS`) or from ``road``."""
-    K = 2 * substeps
-    b = jnp.arange(K + 1) / K
+    b = stage_fractions(substeps)
     if road is None and ground == "local6":
         i = jnp.arange(t.shape[0] - 1)
         w, idx = local_poly_weights(t, n_valid, i, t[:-1, None] + jnp.diff(t)[:, None] * b)

@@ -81,3 +81,18 @@ def values_at_fractions(t, z, m, b):
     interval: an (N-1, K) array, row i at t_i + b (t_i+1 - t_i)."""
     h = jnp.diff(t)[:, None]
     return cubic_value(z[:-1, None], z[1:, None], m[:-1, None], m[1:, None], h, 1.0 - b, b)
+
+
+def values_at_fractions_transpose(t, b, S):
+    """The transpose of `values_at_fractions` in (z, m): (z_bar, m_bar), each (..., N),
+    for cotangents ``S`` (..., N-1, K) of its values: sums over the fractions and shifts
+    by one knot (JAX's transpose of the gathers ran 4x slower on a 20000-sample log)."""
+    h2 = jnp.diff(t) ** 2 / 6
+    a = 1.0 - b
+
+    def pad(x, lo, hi):
+        return jnp.pad(x, [(0, 0)] * (x.ndim - 1) + [(lo, hi)])
+
+    za, zb = jnp.sum(S * a, axis=-1), jnp.sum(S * b, axis=-1)
+    ma, mb = jnp.sum(S * (a**3 - a), axis=-1) * h2, jnp.sum(S * (b**3 - b), axis=-1) * h2
+    return pad(za, 0, 1) + pad(zb, 1, 0), pad(ma, 0, 1) + pad(mb, 1, 0)
