@@ -20,8 +20,9 @@ cache).
 
 Prefetch: `enable` with a ``session`` name (the CLI's subcommand) reads the list of the
 programs that the last process of that session ran (``session-<name>.txt``, written at
-exit) and loads them in a background thread while the process imports its modules and
-reads its inputs: XLA releases the GIL while it deserializes, so the 0.3 s of loading a
+exit, headed by the environment digest: after an upgrade or an edit nothing is loaded)
+and loads them in a background thread while the process imports its modules and reads
+its inputs: XLA releases the GIL while it deserializes, so the 0.3 s of loading a
 fit's nine programs (and 0.1 s of binding the LAPACK kernels) overlap the main thread's
 work. `call` takes a prefetched program where there is one.
 """
@@ -115,18 +116,23 @@ def _manifest(path: Path, session: str) -> Path:
 
 def _start_prefetch(path: Path, manifest: Path) -> None:
     try:
-        names = manifest.read_text().split()
+        lines = manifest.read_text().split()
     except (OSError, UnicodeDecodeError):
         return
-    names = [n for n in names if re.fullmatch(r"[0-9a-f]{40}", n)]
+    if not lines:
+        return
+    env, names = lines[0], [n for n in lines[1:] if re.fullmatch(r"[0-9a-f]{40}", n)]
     slots = {n: [threading.Event(), None] for n in names}
     _PREFETCH.update(slots)
 
     def work():
+        # only executables built by this code, versions and environment (the digest of
+        # the list's first line): an older jaxlib's are never deserialized
+        same = env == _environment_digest()
         for n, slot in slots.items():
             try:
                 f = path / f"{n}.exe"
-                slot[1] = _load(f) if f.exists() else None
+                slot[1] = _load(f) if same and f.exists() else None
             except BaseException:  # noqa: BLE001 (anything: `call` builds it then)
                 slot[1] = None
             slot[0].set()
@@ -145,7 +151,7 @@ def _at_exit() -> None:
     manifest = _STATE.get("session")
     if manifest is None or not _USED:
         return
-    text = "\n".join(_USED) + "\n"
+    text = "\n".join([_environment_digest(), *_USED]) + "\n"
     try:
         if not manifest.exists() or manifest.read_text() != text:
             atomic_write_bytes(manifest, text.encode())
