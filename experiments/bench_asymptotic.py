@@ -10,7 +10,9 @@ Measures, for batches of 1e3 .. 1e7 frequencies (passenger preset, z0 = 1 cm):
   (the default), and with the lift-off amplitude too (``liftoff=True``, as `qcar sweep`);
 - the harmonics-only staged path of before (same values, checked), in the same run;
 - the figure that counts (issue 12): the time of the harmonics-only order-3 sweep over
-  that of `linear_response` on the same grid, measured in the same run (target <= 2.5);
+  that of `linear_response` on the same grid, measured in the same run (target <= 2.5),
+  call by call in turn; also for the harmonics alone (the SteadyState without its omega
+  and z0 fields, which echo the inputs: XLA copies them into the outputs);
 - baselines in the same run: the order-1 closed form (the linear response through the
   same code path), `qcar_jax.linear_response` (a bare jitted 2x2 complex solve), and a
   per-point NumPy loop (`numpy.linalg.solve` of the 2x2 complex linear system).
@@ -140,6 +142,10 @@ def main() -> None:
     sharded3, sharded3h = sharded(), sharded(**bare)
     single3, single1 = sweep(3), sweep(1)
     single3h, single3l = sweep(3, **bare), sweep(3, liftoff=True)
+    # the harmonics alone (mean, cos, sin): without the SteadyState's omega and z0, the
+    # inputs echoed (XLA copies them into the outputs: 16 of the 128 bytes written per
+    # point), as `linear_response` returns only what it computes
+    single3h_alone = jax.jit(lambda om: asymptotic_sweep(car, om, z0, order=3, **bare).harmonics)
     linear = jax.jit(lambda om: linear_response(car, om))
 
     print(
@@ -217,7 +223,7 @@ def main() -> None:
         f"HLO fusions / while loops {loops[0]} / {loops[1]} (before {loops_s[0]} / {loops_s[1]})"
     )
     # the target's figure: the ratio call by call in turn, median of 15 pairs, at each size
-    paired = {}
+    paired, alone = {}, {}
     for n in sizes:
         om_n = jnp.linspace(1.0, 150.0, n - n % nd)
         r = paired_ratios(single3h, linear, om_n, 15)
@@ -225,6 +231,13 @@ def main() -> None:
         print(
             f"o3 harmonics (1 dev) / linear_response, {n} points, 15 calls each in turn: "
             f"median {paired[n][0]:.2f} (range {paired[n][1]:.2f}-{paired[n][2]:.2f})"
+        )
+        jax.block_until_ready(single3h_alone(om_n))  # compiled before it is timed
+        ra = paired_ratios(single3h_alone, linear, om_n, 15)
+        alone[n] = float(np.median(ra))
+        print(
+            f"  the harmonics alone (no omega, z0 echoed) / linear_response, {n} points: "
+            f"median {alone[n]:.2f} (range {np.min(ra):.2f}-{np.max(ra):.2f})"
         )
     ratio_paired = paired[sizes[-1]][0]
     print(
@@ -254,6 +267,9 @@ def main() -> None:
         "order3_harmonics_time_over_linear_response_paired_median": ratio_paired,
         "order3_harmonics_time_over_linear_response_paired_by_size": {
             str(n): v[0] for n, v in paired.items()
+        },
+        "order3_harmonics_alone_time_over_linear_response_paired_by_size": {
+            str(n): v for n, v in alone.items()
         },
         "order3_harmonics_staged_before_time_over_linear_response": ratio_before,
         "order3_harmonics_fused_vs_staged_max_rel_diff": diff,
