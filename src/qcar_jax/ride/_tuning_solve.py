@@ -36,6 +36,7 @@ __all__ = [
     "ACTIVE_SET_ROUNDS",
     "FD_STEP",
     "NEWTON_TOL",
+    "box_tolerance",
     "initial_active_set",
     "kkt_system",
     "polish_accepted",
