@@ -211,6 +211,34 @@ def test_tune_including_mu1(passenger, road_d):
     assert bool(res.active[0 + 1])  # upper bound of mu1 (constraints: hi..., lo...)
 
 
+def test_tuning_k1_and_mu1_keeps_an_equilibrium(passenger, road_d):
+    """Tuning k1 and mu1 together: the default box holds soft tires with a large mu1,
+    which have no static equilibrium. The solve stays on designs with one (the
+    ``equilibrium_margin`` constraint mu1 / (k1^2 / 4W) <= 0.9, its steps projected onto
+    it): a KKT point, where a softer tire helps both terms, so k1 goes to its lower bound
+    and mu1 to the margin; and c2, inside its box, is a minimum along c2 (central
+    differences of the objective from the metrics themselves)."""
+    names = ("k1", "k2", "c2", "mu1")
+    res = tune(passenger, road_d, objective="weighted:0.5", tune=names, max_travel=0.02)
+    assert bool(res.converged) and float(res.kkt_residual) < 1e-10
+    v = dict(zip(names, np.asarray(res.values), strict=True))
+    i = res.constraint_names.index("equilibrium_margin")
+    lim = v["k1"] ** 2 / (4 * float(passenger.weight))
+    assert v["mu1"] / lim == pytest.approx(0.9, rel=1e-12)
+    assert float(res.constraint_values[i]) <= 0.9 * (1 + 1e-9) and bool(res.active[i])
+    problem = make_problem(passenger, road_d, tune=names, max_travel=0.02)
+
+    def objective(c2):
+        m = road_metrics(res.car.replace(c2=c2), road_d)
+        return 0.5 * float(m.rms_a2_wk) / float(problem.scales[0]) + 0.5 * float(
+            m.rms_tire_load
+        ) / float(problem.scales[1])
+
+    J0, h = objective(v["c2"]), 1e-3 * v["c2"]
+    assert J0 == pytest.approx(float(res.objective), rel=1e-12)
+    assert objective(v["c2"] + h) > J0 and objective(v["c2"] - h) > J0
+
+
 @pytest.mark.slow
 def test_tension_constraint_is_met(passenger, road_d, scales):
     """With a tension-fraction limit that binds, the optimum meets it exactly."""

@@ -13,7 +13,10 @@ normalisation is held fixed), w = 1 for ``"comfort"``, 0 for
     rms_travel <= max_travel,  tension_fraction <= max_tension,
     liftoff_probability <= max_liftoff_probability  (road holding: the predicted
         airborne fraction of a unilateral tire, `_liftoff.airborne_fraction`),
-    static_sag = m2 g / k2 <= max_static_sag  (when k2 is tuned),  lo <= p <= hi.
+    static_sag = m2 g / k2 <= max_static_sag  (when k2 is tuned),
+    equilibrium_margin = mu1 / (k1^2 / (4 W)) <= 0.9  (when k1 and mu1 are both tuned:
+        the box alone holds soft tires with a large mu1, which have no static
+        equilibrium; every step is also projected onto it),  lo <= p <= hi.
 
 Metrics are the frequency-domain ones (`road_metrics`), differentiable. The static
 sag limit is on by default (`DEFAULT_MAX_STATIC_SAG` = 0.25 m, a body bounce
@@ -86,7 +89,18 @@ from ._spectral import METHODS, response_statistics
 from ._tuning_solve import box_tolerance, initial_active_set, polish_accepted, solve
 
 TUNABLE = TRANSFORMABLE  # k1, k2, c2 on log scale, mu1 shifted (model/_unknowns)
-CONSTRAINT_NAMES = ("rms_travel", "tension_fraction", "liftoff_probability", "static_sag")
+CONSTRAINT_NAMES = (
+    "rms_travel",
+    "tension_fraction",
+    "liftoff_probability",
+    "static_sag",
+    "equilibrium_margin",
+)
+EQUILIBRIUM_MARGIN = 0.9
+"""Where k1 and mu1 are both tuned, the constraint ``equilibrium_margin`` = mu1 / (k1^2 /
+(4 W)) <= this (the default upper bound of mu1 at the start): the box alone holds soft
+tires with a large mu1, which have no static equilibrium, so the metrics are undefined
+there. The steps are also projected onto it (`_Problem.project`)."""
 DEFAULT_BOUND_FACTOR = 5.0
 UNITS = {"k1": "N/m", "k2": "N/m", "c2": "N s/m", "mu1": "N/m^2"}
 COLLAPSE_RTOL = 1e-6
@@ -195,6 +209,23 @@ class _Problem(eqx.Module):
             c in self.constraint_names for c in ("tension_fraction", "liftoff_probability")
         )
 
+    @property
+    def projected(self):
+        """(nc,) bool: the metric constraints that `project` keeps every step on."""
+        return jnp.asarray([c == "equilibrium_margin" for c in self.constraint_names], bool)
+
+    def project(self, u):
+        """``u`` projected onto the box and, with the ``equilibrium_margin`` constraint,
+        mu1 onto at most `EQUILIBRIUM_MARGIN` of the k1 there's equilibrium limit (so that
+        every iterate has a static equilibrium; the constraint's own row in g makes the
+        polish see it)."""
+        u = jnp.clip(u, self.u_lo, self.u_hi)
+        if "equilibrium_margin" not in self.constraint_names:
+            return u
+        j = self.names.index("mu1")
+        limit = EQUILIBRIUM_MARGIN * self.car_of(u).mu1_limit()
+        return u.at[j].set(jnp.minimum(u[j], self.transform.unknown(j, limit)))
+
     def params_of(self, u):
         """The tuned values [SI] (in ``names`` order) at unknowns ``u``."""
         return jnp.stack([self.transform.value(j, u[j]) for j in range(len(self.names))])
@@ -272,6 +303,8 @@ def constraint_value(name: str, metrics: Metrics, car: QuarterCar, liftoff=None)
     else the metric of that name."""
     if name == "static_sag":
         return static_sag(car)
+    if name == "equilibrium_margin":
+        return car.mu1 / car.mu1_limit()
     return liftoff if name == "liftoff_probability" else metrics[name]
 
 
@@ -429,6 +462,9 @@ def _metric_constraints(
             continue  # fixed by the untuned k2: see `bound_warnings`
         cnames.append(cname)
         limits.append(lim)
+    if "k1" in names and "mu1" in names:
+        cnames.append("equilibrium_margin")
+        limits.append(EQUILIBRIUM_MARGIN)
     return tuple(cnames), limits
 
 

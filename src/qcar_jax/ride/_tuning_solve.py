@@ -2,7 +2,9 @@
 
 A tuning problem (`_tuning._Problem`) gives ``parts(u, w)`` = (J, g): the objective and
 the scaled constraints g <= 0 (``nc`` metric constraints, then the upper and lower bounds
-of the n unknowns, (u - u_hi)/span and (u_lo - u)/span). `solve` runs
+of the n unknowns, (u - u_hi)/span and (u_lo - u)/span), and ``project(u)``, the
+projection of every step onto the box (and onto the designs with an equilibrium where
+k1 and mu1 are both tuned). `solve` runs
 
 1. the augmented Lagrangian (Powell-Hestenes-Rockafellar): ``outer`` multiplier updates
    lambda <- max(0, lambda + rho g), each after ``inner`` projected steps of an Optax
@@ -52,6 +54,9 @@ NEWTON_TOL = 1e-13
 ~1e-16 on the cases of docs/tuning.md; the acceptance test asks for 1e-7)."""
 
 ACTIVE_SET_ROUNDS = 4
+PROJECTED_TOL = 1e-9
+"""A constraint that the steps are projected onto (``problem.projected``) counts as reached
+where its scaled value is above -PROJECTED_TOL."""
 _AL, _NEWTON, _DONE = 0, 1, 2
 
 
@@ -132,7 +137,7 @@ def _newton_step(problem, z, F, Jz):
     dz = jnp.where(jnp.all(jnp.isfinite(dz)), dz, 0.0)
     scale = jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.max(jnp.abs(dz[:n])), 1e-300))
     zs = z + scale * dz
-    return jnp.concatenate([jnp.clip(zs[:n], problem.u_lo, problem.u_hi), zs[n:]])
+    return jnp.concatenate([problem.project(zs[:n]), zs[n:]])
 
 
 def initial_active_set(problem, u_al, lam_al, g_al, ga, rho, tol):
@@ -144,7 +149,10 @@ def initial_active_set(problem, u_al, lam_al, g_al, ga, rho, tol):
     span = problem.u_hi - problem.u_lo
     at_hi = (u_al >= problem.u_hi - tol) & (ga < 0)
     at_lo = (u_al <= problem.u_lo + tol) & (ga > 0)
-    active = jnp.concatenate([lam_al[:nc] + rho * g_al[:nc] > 0, at_hi, at_lo])
+    # a constraint that the steps are projected onto is active where the AL point sits
+    # on it (its AL multiplier stays 0 there, as a bound's does)
+    on_it = problem.projected & (g_al[:nc] > -PROJECTED_TOL)
+    active = jnp.concatenate([(lam_al[:nc] + rho * g_al[:nc] > 0) | on_it, at_hi, at_lo])
     lam0 = jnp.concatenate([lam_al[:nc], jnp.abs(ga) * span, jnp.abs(ga) * span])
     return active, lam0
 
@@ -198,7 +206,11 @@ def _next_round(problem, c, ev_end, tol):
     zn = c["z"]
     g, lam = ev_end[1], zn[n:]
     on_box = jnp.concatenate(
-        [jnp.zeros(nc, bool), zn[:n] >= problem.u_hi - tol, zn[:n] <= problem.u_lo + tol]
+        [
+            problem.projected & (g[:nc] > -PROJECTED_TOL),
+            zn[:n] >= problem.u_hi - tol,
+            zn[:n] <= problem.u_lo + tol,
+        ]
     )
     t, block = _blocking_step(c["g_start"], g, act)
     blocked = jnp.any(block)
@@ -224,8 +236,9 @@ def _al_update(problem, optimizer, n_al, rho, tol, c, ev, lam):
     """One projected optimiser step on the AL; after the last step, the polish's start."""
     J, g, gr, aux = ev
     upd, opt = optimizer.update(gr, c["opt"], c["u"])
-    # bounds: exact projection onto the box (their AL multipliers stay 0)
-    u_next = jnp.clip(optax.apply_updates(c["u"], upd), problem.u_lo, problem.u_hi)
+    # bounds: exact projection onto the box (their AL multipliers stay 0), and onto the
+    # designs with an equilibrium where that is a constraint (`_Problem.project`)
+    u_next = problem.project(optax.apply_updates(c["u"], upd))
     al = (c["u"], J, g, gr, aux)
     nxt = {**c, "u": u_next, "opt": opt, "lam": lam, "k": c["k"] + 1, "al": al}
     active, lam0 = initial_active_set(problem, c["u"], lam, g, gr, rho, tol)
