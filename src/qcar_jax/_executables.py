@@ -104,7 +104,7 @@ def enable(directory, session: str | None = None) -> None:
     path = Path(directory)
     path.mkdir(parents=True, exist_ok=True)
     _STATE["dir"] = path
-    if session and re.fullmatch(r"[A-Za-z0-9_-]+", session):
+    if session and re.fullmatch(r"[A-Za-z0-9_-]+", session) and "session" not in _STATE:
         _STATE["session"] = _manifest(path, session)
         _start_prefetch(path, _STATE["session"])
         atexit.register(_at_exit)
@@ -315,14 +315,14 @@ def filter_jit(fn: Callable) -> Callable:
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
-        leaves, treedef = jax.tree.flatten(dynamic)
-        if not is_concrete(leaves):
+        if not is_concrete((args, kwargs)):
             return nested(*args, **kwargs)
         if not top:
             top.append(eqx.filter_jit(fn, compiler_options=options()))
         if not enabled():
             return top[0](*args, **kwargs)
+        dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
+        leaves, treedef = jax.tree.flatten(dynamic)
         text = repr((treedef, [_stable_text(x) for x in jax.tree.leaves(static)]))
         if " at 0x" in text:  # no key that is the same in every process
             return top[0](*args, **kwargs)

@@ -23,9 +23,11 @@ the reverse recurrence with the transposed transitions), ~10x cheaper than a VJP
 the nonlinear scan. The recurrences run in blocks of ~sqrt(N) samples (`_recurrence`):
 every block from a zero start at once (a scan of ~sqrt(N) steps over all blocks), the
 block boundaries by a scan of ~sqrt(N) steps, then each block's start carried in by the
-cumulative transition products that `tangent` forms once: a product with J_s took 2.5 ms
-against 13.6 ms as one scan of N steps (J_s^T: 3 ms against 18.9 ms; N = 20000, 5
-vectors, 2-core x86_64), the same values to rounding. The
+cumulative transition products that `tangent` forms once: a product with J_s took 4.3 ms
+against 13.6 ms as one scan of N steps (J_s^T: 8.3 ms against 18.9 ms, of which 4.6 ms
+was JAX's transpose of the spline's stage values, now written out:
+`values_at_fractions_transpose`; N = 20000, 5 vectors, 2-core x86_64), the same values
+to rounding. The
 preconditioner is the circulant (FFT) approximation of D built from one column of J_s:
 exact for a linear time-invariant model far from the log's ends, so CG converges in a few
 iterations (the tire's nonlinearity and the log's ends are what remains).

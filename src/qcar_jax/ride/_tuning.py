@@ -86,7 +86,7 @@ from ._metrics import (
     static_sag,
 )
 from ._spectral import METHODS, response_statistics
-from ._tuning_solve import box_tolerance, initial_active_set, polish_accepted, solve
+from ._tuning_solve import polish_accepted, solve
 
 TUNABLE = TRANSFORMABLE  # k1, k2, c2 on log scale, mu1 shifted (model/_unknowns)
 CONSTRAINT_NAMES = (
@@ -369,14 +369,13 @@ def _solve(problem: _Problem, w, optimizer, inner: int, outer: int, rho, newton:
     statistics of the solve's evaluation there where they are the full ones; else they
     are the program's second site (`_tuning_result`)."""
     n = len(problem.names)
-    (u_al, J_al, g_al, ga, aux_al), lam_al, (z, active, ev_n, aux_n) = solve(
+    (u_al, J_al, g_al, _, aux_al), _, lam0, (z, active, ev_n, aux_n) = solve(
         problem, w, optimizer, inner, outer, rho, newton
     )
     ok, res = polish_accepted(ev_n, z, active, J_al, g_al)
     u = jnp.where(ok, z[:n], u_al)
     J = jnp.where(ok, ev_n[0], J_al)
-    # rejected: the AL point with the multiplier estimate of its own active set
-    _, lam0 = initial_active_set(problem, u_al, lam_al, g_al, ga, rho, box_tolerance(problem))
+    # rejected: the AL point with the polish's multiplier estimate there
     lam = jnp.where(ok, jnp.where(active, z[n:], 0.0), jnp.where(active, lam0, 0.0))
     aux = jax.tree.map(lambda a, b: jnp.where(ok, a, b), aux_n, aux_al)
     return _tuning_result(problem, w, u, J, lam, active, res, ok, aux)

@@ -38,8 +38,6 @@ __all__ = [
     "ACTIVE_SET_ROUNDS",
     "FD_STEP",
     "NEWTON_TOL",
-    "box_tolerance",
-    "initial_active_set",
     "kkt_system",
     "polish_accepted",
     "solve",
@@ -241,11 +239,20 @@ def _al_update(problem, optimizer, n_al, rho, tol, c, ev, lam):
     u_next = problem.project(optax.apply_updates(c["u"], upd))
     al = (c["u"], J, g, gr, aux)
     nxt = {**c, "u": u_next, "opt": opt, "lam": lam, "k": c["k"] + 1, "al": al}
-    active, lam0 = initial_active_set(problem, c["u"], lam, g, gr, rho, tol)
-    z0 = jnp.concatenate([c["u"], jnp.where(active, lam0, 0.0)])
+    return jax.lax.cond(
+        c["k"] == n_al - 1, lambda c: _start_polish(problem, rho, tol, c), lambda c: c, nxt
+    )
+
+
+def _start_polish(problem, rho, tol, c):
+    """After the last AL step (its record ``c["al"]``): the polish's start, from the AL
+    point's active set and multiplier estimate ``lam0`` (`initial_active_set`)."""
+    u, _, g, gr, _ = c["al"]
+    active, lam0 = initial_active_set(problem, u, c["lam"], g, gr, rho, tol)
+    z0 = jnp.concatenate([u, jnp.where(active, lam0, 0.0)])
     start = {"phase": jnp.asarray(_NEWTON), "k": jnp.asarray(0), "slot": jnp.asarray(0)}
-    start.update(z=z0, z0=z0, z_round=z0, act=active, rnd=jnp.asarray(0))
-    return _select(c["k"] == n_al - 1, {**nxt, **start}, nxt)
+    start.update(z=z0, z0=z0, z_round=z0, act=active, rnd=jnp.asarray(0), lam0=lam0)
+    return _like({**c, **start}, c)
 
 
 def _newton_update(problem, newton, tol, c, ev):
@@ -283,16 +290,17 @@ def _initial_state(problem, optimizer, f):
     ev0 = (jnp.zeros(()), lam0, grad0)
     c = {"phase": jnp.asarray(_AL), "k": zero, "u": u0, "opt": optimizer.init(u0)}
     c.update(lam=lam0, al=(u0, jnp.zeros(()), lam0, grad0, aux0), z=blank, z0=blank)
-    c.update(z_round=blank, act=jnp.zeros(m, bool), rnd=zero, slot=zero, g_c=lam0)
+    c.update(z_round=blank, act=jnp.zeros(m, bool), rnd=zero, slot=zero, g_c=lam0, lam0=lam0)
     c.update(g_start=lam0, grads=jnp.zeros((1 + m, n)), out=(blank, jnp.zeros(m, bool), ev0, aux0))
     return c
 
 
 def solve(problem, w, optimizer, inner: int, outer: int, rho, newton: int):
     """The AL and the active-set Newton polish in one `lax.while_loop` (module
-    docstring). Returns ((u_al, J_al, g_al, AL gradient, aux), lambda_al, (z, active,
-    (J, g, Lagrangian gradient), aux)): the AL point, and the last round's polished point
-    z = (u, lambda) with the active set it was polished on; ``aux`` what
+    docstring). Returns ((u_al, J_al, g_al, AL gradient, aux), lambda_al, lambda0,
+    (z, active, (J, g, Lagrangian gradient), aux)): the AL point, its multipliers and the
+    polish's multiplier estimate there (`initial_active_set`), and the last round's
+    polished point z = (u, lambda) with the active set it was polished on; ``aux`` what
     ``problem.parts_and_statistics`` gave with (J, g) at that point."""
     n_al = inner * outer + 1
     tol = box_tolerance(problem)
@@ -317,4 +325,4 @@ def solve(problem, w, optimizer, inner: int, outer: int, rho, newton: int):
 
     c0 = _initial_state(problem, optimizer, f)
     c = jax.lax.while_loop(lambda c: c["phase"] != _DONE, body, c0)
-    return c["al"], c["lam"], c["out"]
+    return c["al"], c["lam"], c["lam0"], c["out"]
